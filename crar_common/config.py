@@ -1,0 +1,121 @@
+"""Typed, frozen configuration: the single source of defaults.
+
+Every constant the paper leaves open is chosen here and listed in docs/DECISIONS.md
+(paper says / we do / why). Units are SI (metres, seconds, radians) unless noted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Differential-drive robot and its LiDAR (Table I)."""
+
+    v_max: float = 2.0  # m/s, Table I
+    omega_max: float = 2.0  # rad/s, Table I
+    dt: float = 0.1  # s; 0.1 s x 2 m/s = max(d) = 0.2 m, x 2 rad/s = max(theta) = 0.2 rad
+    radius: float = 0.2  # m, body radius (not in the paper)
+    height: float = 0.4  # m, body height; shelves are higher than this
+    lidar_height: float = 0.3  # m, the plane the 2D LiDAR scans
+    n_beams: int = 180  # N_l, Table I
+    l_min: float = 0.12  # m, Table I
+    l_max: float = 3.5  # m, Table I
+    n_alpha: int = 6  # beams averaged per sector, eq. (3) -> 30 sectors
+    lidar_noise_std: float = 0.0  # m, optional Gaussian range noise
+
+    @property
+    def n_sectors(self) -> int:
+        return self.n_beams // self.n_alpha
+
+    @property
+    def max_d(self) -> float:
+        """max(d): the largest distance covered in one step (eq. 31)."""
+        return self.v_max * self.dt
+
+    @property
+    def max_theta(self) -> float:
+        """max(theta): the largest heading change in one step (eq. 31)."""
+        return self.omega_max * self.dt
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Constants of eq. (27)-(34). The paper names them but gives no values."""
+
+    r_collision: float = -100.0  # eq. (28); public TD3 navigation convention
+    r_arrival: float = 100.0  # eq. (28)
+    r_overtime: float = -50.0  # eq. (28); smaller than a collision so timeouts are preferred
+    r_risk: float = 5.0  # eq. (28), scaled by e^{-sigma}
+    t_cons: int = 3  # eq. (28): consecutive over-threshold steps before the risk penalty
+    k_risk: float = 0.5  # [k_risk], threshold on risk' (normalised risk, eq. 25)
+    k_d: float = 1.0  # eq. (31) progress towards the goal, per max(d)
+    k_a: float = 0.1  # eq. (31) heading improvement, per max(theta)
+    k_o: float = 0.1  # eq. (31) heading deviation penalty
+    k_b: float = 1.0  # eq. (32) approaching-obstacle penalty, per max(d)
+    k_r: float = 0.1  # eq. (34) velocity shaping
+    r_m: float = -0.05  # eq. (29) per-step penalty
+    l_crit: float = 0.6  # m, l_risk of Table I = k_crit * l_max (eq. 7, 32)
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Termination: success, collision, timeout (Sec. V-A-2; PAPER_NOTES item 9)."""
+
+    goal_radius: float = 1.0  # m: within 1 m of the target is success
+    collision_clearance: float = 0.0  # m: body clearance at or under this is a collision
+    # time limits are per scene (scene file 'time_limit_s'); this overrides when > 0
+    time_limit_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def config_hash(cfg: Any) -> str:
+    """Stable short hash of a config dataclass (actors refuse weights of another hash)."""
+    blob = json.dumps(to_dict(cfg), sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def from_dict(cls: type, data: dict) -> Any:
+    """Rebuild a (nested) frozen dataclass from a dict, rejecting unknown keys."""
+    kwargs = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        if key not in fields:
+            raise ValueError(f"unknown config key {key!r} for {cls.__name__}")
+        ftype = fields[key].type
+        sub = _DATACLASSES.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
+        kwargs[key] = from_dict(sub, value) if sub is not None and isinstance(value, dict) else value
+    return cls(**kwargs)
+
+
+_DATACLASSES: dict[str, type] = {
+    "RobotConfig": RobotConfig,
+    "RewardConfig": RewardConfig,
+    "EpisodeConfig": EpisodeConfig,
+    "EnvConfig": EnvConfig,
+}
+
+
+def register_config(cls: type) -> type:
+    """Let from_dict rebuild nested configs defined in other modules."""
+    _DATACLASSES[cls.__name__] = cls
+    return cls
+
+
+TWO_PI = 2.0 * math.pi

@@ -1,0 +1,90 @@
+"""Seeded evaluation: run a policy on N episodes of a scene and compute the paper's metrics.
+
+Episode i of a run with seed s is reset with ``episode_seed(s, i)``, so every policy sees the
+same N episodes. Policies follow the small protocol of ``crar_common.baselines``:
+``reset(env)`` then ``act(obs, info) -> (v, omega)`` each step.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from crar_common.config import EnvConfig
+from crar_common.env.nav_env import NavEnv
+from crar_common.env.scene import episode_seed
+from crar_common.metrics import TABLE_COLUMNS, EpisodeMetrics, aggregate, episode_metrics
+
+
+def make_policy(name: str):
+    """A built-in policy by name (orca, goal, random, stop) or a trained checkpoint by path."""
+    from crar_common.baselines import BUILTIN
+
+    if name in BUILTIN:
+        return BUILTIN[name]()
+    path = Path(name)
+    if path.exists():
+        from crar_common.training.checkpoint import load_policy_from_checkpoint
+
+        return load_policy_from_checkpoint(path)
+    raise ValueError(f"unknown policy {name!r}: use one of {', '.join(BUILTIN)} or a checkpoint path")
+
+
+def run_episode(env: NavEnv, policy, seed: int, index: int = 0) -> tuple[EpisodeMetrics, dict[str, Any]]:
+    obs, info = env.reset(seed=seed)
+    policy.reset(env)
+    path = [info["pose"][:2]]
+    clearances = [info["clearance"]]
+    ret = 0.0
+    while True:
+        action = policy.act(obs, info)
+        obs, reward, terminated, truncated, info = env.step(action)
+        ret += reward
+        path.append(info["pose"][:2])
+        clearances.append(info["clearance"])
+        if terminated or truncated:
+            break
+    m = episode_metrics(index, info["event"], np.array(path), np.array(clearances), env.cfg.robot.dt, ret, info["hit"])
+    return m, {"path": np.array(path), "spec": env.spec}
+
+
+def evaluate(policy, scene: str, episodes: int = 100, seed: int = 0, config: EnvConfig | None = None,
+             progress: bool = True, keep_paths: bool = False) -> dict[str, Any]:
+    env = NavEnv(scene, config)
+    results, paths = [], []
+    try:
+        bar = tqdm(range(episodes), desc=f"eval {getattr(policy, 'name', 'policy')} on {scene}", disable=not progress,
+                   unit="ep")
+        for i in bar:
+            m, extra = run_episode(env, policy, episode_seed(seed, i), i)
+            results.append(m)
+            if keep_paths:
+                paths.append(extra)
+            sr = sum(e.outcome == "success" for e in results) / len(results)
+            bar.set_postfix(SR=f"{sr:.2f}", last=m.outcome)
+    finally:
+        env.close()
+    return {"episodes": results, "aggregate": aggregate(results), "paths": paths}
+
+
+def write_results(out_prefix: str | Path, method: str, scene: str, seed: int, result: dict[str, Any]) -> tuple[Path, Path]:
+    """Write <prefix>.json (aggregate + every episode) and <prefix>.csv (one row per episode)."""
+    out_prefix = Path(out_prefix)
+    out_prefix.parent.mkdir(parents=True, exist_ok=True)
+    js, cs = out_prefix.with_suffix(".json"), out_prefix.with_suffix(".csv")
+    agg = result["aggregate"]
+    js.write_text(json.dumps({"method": method, "scene": scene, "seed": seed, "aggregate": agg,
+                              "columns": list(TABLE_COLUMNS),
+                              "episodes": [asdict(e) for e in result["episodes"]]}, indent=1, default=float))
+    with cs.open("w", newline="") as f:
+        rows = [asdict(e) for e in result["episodes"]]
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+    return js, cs
