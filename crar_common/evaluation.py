@@ -51,7 +51,7 @@ def run_episode(env: NavEnv, policy, seed: int, index: int = 0) -> tuple[Episode
         if terminated or truncated:
             break
     m = episode_metrics(index, info["event"], np.array(path), np.array(clearances), env.cfg.robot.dt, ret, info["hit"])
-    return m, {"path": np.array(path), "spec": env.spec}
+    return m, {"path": np.array(path), "spec": env.episode}
 
 
 def evaluate(policy, scene: str, episodes: int = 100, seed: int = 0, config: EnvConfig | None = None,

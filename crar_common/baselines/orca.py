@@ -69,7 +69,7 @@ class ORCAPolicy:
             for c in circles:
                 sim.add_obstacle(_circle_polygon(*c))
         sim.process_obstacles()
-        x, y, _ = env.spec.start
+        x, y, _ = env.episode.start
         self._robot_id = sim.add_agent((x, y))
         self._others = []
         for q in world.peds:

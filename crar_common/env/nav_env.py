@@ -61,10 +61,10 @@ class NavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         spec = (options or {}).get("episode")
-        self.spec: EpisodeSpec = spec or sample_episode(self.scene, self.np_random, self.cfg.robot.radius)
-        self.world.reset(self.spec)
-        self.x, self.y, self.yaw = self.spec.start
-        self.goal = self.spec.goal
+        self.episode: EpisodeSpec = spec or sample_episode(self.scene, self.np_random, self.cfg.robot.radius)
+        self.world.reset(self.episode)
+        self.x, self.y, self.yaw = self.episode.start
+        self.goal = self.episode.goal
         self.v = self.omega = 0.0
         self.steps = 0
         self.scan = self.world.scan(self.x, self.y, self.yaw, self.np_random)
@@ -75,11 +75,11 @@ class NavEnv(gym.Env):
 
     def step(self, action):
         r, ep = self.cfg.robot, self.cfg.episode
-        a = np.asarray(action, dtype=np.float64).reshape(2)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a}")
-        v = float(np.clip(a[0], 0.0, r.v_max))
-        omega = float(np.clip(a[1], -r.omega_max, r.omega_max))
+        a0, a1 = (float(x) for x in np.asarray(action, dtype=np.float64).reshape(2))
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            raise ValueError(f"action must be finite, got {(a0, a1)}")
+        v = min(max(a0, 0.0), r.v_max)
+        omega = min(max(a1, -r.omega_max), r.omega_max)
         prev_rho, prev_phi, prev_min = self.rho, self.phi, self.min_range
         # unicycle kinematics over one control step (midpoint heading)
         mid = self.yaw + 0.5 * omega * r.dt

@@ -9,14 +9,48 @@ the same set of shapes the rays see (a shelf's top plate lies above the robot an
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
-import pybullet as p
 
 from crar_common.config import RobotConfig
 from crar_common.env import geometry
+from crar_common.env._quiet import import_pybullet
 from crar_common.env.scene import EpisodeSpec, Scene
+
+p = import_pybullet()
+
+
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+
+
+class _Route:
+    """A pedestrian route with its segment table precomputed (plain floats: 10 calls a step)."""
+
+    def __init__(self, pts: np.ndarray):
+        self.pts = [(float(x), float(y)) for x, y in pts]
+        self.cum, self.units = [0.0], []
+        for (x0, y0), (x1, y1) in zip(self.pts[:-1], self.pts[1:], strict=True):
+            n = math.hypot(x1 - x0, y1 - y0)
+            self.units.append(((x1 - x0) / n, (y1 - y0) / n) if n > 0 else (0.0, 0.0))
+            self.cum.append(self.cum[-1] + n)
+        self.total = self.cum[-1]
+
+
+def _pingpong(route: _Route, s: float) -> tuple[float, float, float, float]:
+    """Same as geometry.pingpong_position for a precomputed route: (x, y, ux, uy)."""
+    if route.total <= 0.0:
+        return route.pts[0][0], route.pts[0][1], 0.0, 0.0
+    s %= 2.0 * route.total
+    sign = 1.0
+    if s > route.total:
+        s, sign = 2.0 * route.total - s, -1.0
+    i = min(max(bisect.bisect_right(route.cum, s) - 1, 0), len(route.units) - 1)
+    ux, uy = route.units[i]
+    x0, y0 = route.pts[i]
+    d = s - route.cum[i]
+    return x0 + ux * d, y0 + uy * d, sign * ux, sign * uy
 
 
 class World:
@@ -90,7 +124,23 @@ class World:
         self.mover_pos = np.array([o.center for o in self.movers], dtype=np.float64).reshape(-1, 2)
         self.mover_vel = np.zeros_like(self.mover_pos)
         self._ped_radii = np.array([q.radius for q in self.peds], dtype=np.float64)
-        self._mover_is_cyl = np.array([o.kind == "cylinder" for o in self.movers], dtype=bool)
+        self._mover_is_cyl = np.array([o.kind == "cylinder" for o in self.movers], dtype=bool).reshape(-1)
+        self._ped_z = [q.height / 2 for q in self.peds]
+        self._mover_dir = [(math.cos(o.direction), math.sin(o.direction)) for o in self.movers]
+        self._mover_quat = [p.getQuaternionFromEuler([0, 0, o.yaw]) for o in self.movers]
+        box_movers = [o for o in self.movers if o.kind != "cylinder"]
+        cyl_movers = [o for o in self.movers if o.kind == "cylinder"]
+        self._dyn_boxes = np.array([(*o.center, o.size[0] / 2, o.size[1] / 2, o.yaw) for o in box_movers],
+                                   dtype=np.float64).reshape(-1, 5)
+        self._dyn_circles = np.array([(*o.center, o.radius) for o in cyl_movers]
+                                     + [(*q.route[0], q.radius) for q in self.peds], dtype=np.float64).reshape(-1, 3)
+        mover_name = {id(o): o.name or f"mover{k}" for k, o in enumerate(self.movers)}
+        self._dyn_box_names = [mover_name[id(o)] for o in box_movers]
+        self._dyn_circle_names = [mover_name[id(o)] for o in cyl_movers] + [f"pedestrian{i}" for i in range(len(self.peds))]
+        self._all_boxes_static = self._static_boxes
+        self._all_names = (self._static_box_names + self._static_circle_names + self._dyn_box_names
+                           + self._dyn_circle_names)
+        self._ped_routes = [_Route(r) for r in self._ped_routes]
 
     # ------------------------------------------------------------------ dynamics
     def reset(self, spec: EpisodeSpec) -> None:
@@ -100,28 +150,33 @@ class World:
     def update(self, t: float) -> None:
         """Move pedestrians and sudden obstacles to their poses at time t (seconds)."""
         self.t = t
-        spec = self.spec
+        spec, cid = self.spec, self.client
+        reset_pose = p.resetBasePositionAndOrientation
         for i, route in enumerate(self._ped_routes):
-            pos, u = geometry.pingpong_position(route, spec.ped_phases[i] + spec.ped_speeds[i] * t)
-            self.ped_pos[i] = pos
-            self.ped_vel[i] = u * spec.ped_speeds[i]
-            p.resetBasePositionAndOrientation(self._ped_ids[i], [pos[0], pos[1], self.peds[i].height / 2],
-                                              [0, 0, 0, 1], physicsClientId=self.client)
+            speed = spec.ped_speeds[i]
+            x, y, ux, uy = _pingpong(route, spec.ped_phases[i] + speed * t)
+            self.ped_pos[i, 0], self.ped_pos[i, 1] = x, y
+            self.ped_vel[i, 0], self.ped_vel[i, 1] = ux * speed, uy * speed
+            reset_pose(self._ped_ids[i], (x, y, self._ped_z[i]), _IDENTITY, physicsClientId=cid)
         for k, o in enumerate(self.movers):
             elapsed = t - spec.mover_start_s[k]
             speed = spec.mover_speeds[k]
-            u = np.array([math.cos(o.direction), math.sin(o.direction)])
+            ux, uy = self._mover_dir[k]
             if elapsed <= 0:
-                d, vel = 0.0, np.zeros(2)
+                d, vx, vy = 0.0, 0.0, 0.0
             elif speed * elapsed < o.distance:
-                d, vel = speed * elapsed, u * speed
+                d, vx, vy = speed * elapsed, ux * speed, uy * speed
             else:
-                d, vel = o.distance, np.zeros(2)
-            pos = np.asarray(o.center) + u * d
-            self.mover_pos[k] = pos
-            self.mover_vel[k] = vel
-            p.resetBasePositionAndOrientation(self._mover_ids[k], [pos[0], pos[1], o.height / 2],
-                                              p.getQuaternionFromEuler([0, 0, o.yaw]), physicsClientId=self.client)
+                d, vx, vy = o.distance, 0.0, 0.0
+            x, y = o.center[0] + ux * d, o.center[1] + uy * d
+            self.mover_pos[k, 0], self.mover_pos[k, 1] = x, y
+            self.mover_vel[k, 0], self.mover_vel[k, 1] = vx, vy
+            reset_pose(self._mover_ids[k], (x, y, o.height / 2), self._mover_quat[k], physicsClientId=cid)
+        # dynamic footprints for clearance, updated in place
+        self._dyn_boxes[:, :2] = self.mover_pos[~self._mover_is_cyl]
+        nc = int(self._mover_is_cyl.sum())
+        self._dyn_circles[:nc, :2] = self.mover_pos[self._mover_is_cyl]
+        self._dyn_circles[nc:, :2] = self.ped_pos
 
     # ------------------------------------------------------------------ sensing
     def scan(self, x: float, y: float, yaw: float, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -138,38 +193,26 @@ class World:
         frac = np.fromiter((h[2] for h in hits), dtype=np.float64, count=r.n_beams)
         ranges = frac * r.l_max
         if r.lidar_noise_std > 0 and rng is not None:
-            ranges = ranges + rng.normal(0.0, r.lidar_noise_std, size=ranges.shape) * (frac < 1.0)
-        return np.clip(ranges, r.l_min, r.l_max).astype(np.float32)
+            ranges += rng.normal(0.0, r.lidar_noise_std, size=ranges.shape) * (frac < 1.0)
+        np.maximum(ranges, r.l_min, out=ranges)
+        np.minimum(ranges, r.l_max, out=ranges)
+        return ranges.astype(np.float32)
 
     def dynamic_primitives(self) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
-        boxes, circles, bn, cn = [], [], [], []
-        for k, o in enumerate(self.movers):
-            name = o.name or f"mover{k}"
-            if self._mover_is_cyl[k]:
-                circles.append((*self.mover_pos[k], o.radius))
-                cn.append(name)
-            else:
-                boxes.append((*self.mover_pos[k], o.size[0] / 2, o.size[1] / 2, o.yaw))
-                bn.append(name)
-        for i in range(len(self.peds)):
-            circles.append((*self.ped_pos[i], self._ped_radii[i]))
-            cn.append(f"pedestrian{i}")
-        return (np.array(boxes, dtype=np.float64).reshape(-1, 5), np.array(circles, dtype=np.float64).reshape(-1, 3),
-                bn, cn)
+        """Current footprints of sudden obstacles and pedestrians: boxes [N,5], circles [M,3], names."""
+        return self._dyn_boxes, self._dyn_circles, self._dyn_box_names, self._dyn_circle_names
 
     def clearance(self, x: float, y: float) -> tuple[float, str]:
         """Distance from the robot's body (a disc) to the nearest entity, and that entity's name."""
         pt = np.array([x, y])
-        db, dc, bn, cn = self.dynamic_primitives()
         d = np.concatenate([
-            geometry.box_distances(pt, self._static_boxes), geometry.circle_distances(pt, self._static_circles),
-            geometry.box_distances(pt, db), geometry.circle_distances(pt, dc),
+            geometry.box_distances(pt, self._all_boxes_static), geometry.circle_distances(pt, self._static_circles),
+            geometry.box_distances(pt, self._dyn_boxes), geometry.circle_distances(pt, self._dyn_circles),
         ])
         if len(d) == 0:
             return math.inf, ""
         i = int(np.argmin(d))
-        names = self._static_box_names + self._static_circle_names + bn + cn
-        return float(d[i]) - self.robot.radius, names[i]
+        return float(d[i]) - self.robot.radius, self._all_names[i]
 
     def close(self) -> None:
         if self.client is not None and p.isConnected(self.client):

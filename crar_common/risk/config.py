@@ -1,0 +1,154 @@
+"""Constants of the risk modules: real risk (eq. 5-7), measurement (eq. 8-10), correction
+(eq. 11-19), the gate of Algorithm 1 (eq. 13-14) and the state risk' (eq. 25).
+
+Every value is either the paper's (Table I / Sec. IV) or marked "chosen:" with the reason.
+Units are SI (metres, seconds, radians) unless noted. Sensor and action limits default to
+RobotConfig's so the two cannot drift apart by accident.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from crar_common.config import RobotConfig, register_config
+
+
+@register_config
+@dataclass(frozen=True)
+class RiskConfig:
+    # ---- sensor and action limits (Table I; copied from RobotConfig) ----
+    n_beams: int = RobotConfig.n_beams  # N_l = 180, Table I; beam k at +2k deg CCW
+    l_min: float = RobotConfig.l_min  # m, Table I
+    l_max: float = RobotConfig.l_max  # m, Table I
+    v_max: float = RobotConfig.v_max  # m/s, Table I / eq. (18)
+    omega_max: float = RobotConfig.omega_max  # rad/s, Table I / eq. (19)
+
+    # ---- real risk, eq. (5)-(7) ----
+    # eq. (7): l_crit = k_crit * l_max = 0.6 m (Table I "l_risk" read as l_crit, PAPER_NOTES)
+    k_crit: float = 0.6 / 3.5
+    # chosen: eq. (7) uses max(min(l), l_leng_floor) = the body radius (RobotConfig.radius). Rays
+    # start at the robot centre, so min(l) <= radius means contact; without the floor the bound
+    # risk_max would be set by k_l / l_min = 1/0.12 and squash every realistic risk' near 0.
+    l_leng_floor: float = RobotConfig.radius
+    # chosen: k_l "increases when min(l) becomes too short" (Sec. IV-A). Rule (linear in min(l)):
+    #   k_l(m) = k_l_base * (1 + k_l_gain * (l_crit - m) / (l_crit - l_leng_floor)),  m < l_crit
+    # so k_l doubles (gain 1) from l_crit down to contact. base 0.3 makes l_leng span
+    # 0.5 (just under l_crit) .. 3.0 (contact), i.e. proximity dominates risk_max = 5.
+    k_l_base: float = 0.3
+    k_l_gain: float = 1.0
+    # chosen: k_num "increases when n_obst increases" (Sec. IV-A). Rule (linear in n_obst):
+    #   k_num(n) = k_num_base * (1 + k_num_gain * (n - 1)),   n = min(n_obst, n_obst_max)
+    # n_o = k_num(n) * (n - 1) (eq. 6), 0 for n <= 1 (eq. 6 would go negative at n_obst = 0).
+    # With base 0.05, gain 0.1 and n_obst_max 11: n_o spans 0 .. 1.0 (0.055 at 2, 0.195 at 4).
+    k_num_base: float = 0.05
+    k_num_gain: float = 0.1
+    # chosen: clip n_obst at 11 so n_o <= 1 (same scale as mu_area); more segments than that in a
+    # 180-beam scan is clutter, not extra distinct threats.
+    n_obst_max: int = 11
+    # chosen: adjacent hit beams belong to different obstacles when their ranges differ by more
+    # than range_jump_abs + range_jump_rel * min(l_k, l_k+1). 0.3 m is under the robot diameter
+    # (0.4 m); the relative part tolerates oblique walls, whose neighbouring-beam range step
+    # grows with range (2 deg beam spacing).
+    range_jump_abs: float = 0.3
+    range_jump_rel: float = 0.1
+    # chosen: a beam "hits" when l < l_max - hit_eps (no-hit beams read l_max exactly; the
+    # margin absorbs float32 rounding of the simulator's ray fraction).
+    hit_eps: float = 1e-3
+
+    # ---- risk measurement, eq. (8)-(10) ----
+    layer: int = 5  # rings, Sec. IV-B
+    part: int = 20  # sectors of 18 deg, Sec. IV-B; n_l = N_l / part = 9 beams per sector
+    # chosen: eq. (9) weight of the most blocked ray vs the mean of the other rays; 0.5 weighs
+    # the worst ray as much as all the others together (paper: k_min in [0, 1], no value).
+    k_min: float = 0.5
+    # chosen: eq. (8) weights of the three terms, each term normalised to [0, 1]. Unit weights
+    # keep the paper's unweighted sum (signs per PAPER_NOTES item 1: all three add risk).
+    w_lidar: float = 1.0
+    w_area: float = 1.0
+    w_angle: float = 1.0
+
+    # ---- risk correction, eq. (11)-(19) ----
+    # the robot's own column: sector 0 is centred on the heading (PAPER_NOTES item 5)
+    j_r: int = 0
+    # chosen: eq. (12) [theta] = 2 columns = 36 deg between adjacent rings: smooth enough for
+    # the 0.7 m ring spacing, loose enough to bend round an obstacle within the 5 rings.
+    max_jump: int = 2
+    # chosen: DP totals within this many score units count as ties (then the tie-breaking rule
+    # applies); absorbs float rounding of symmetric angle terms.
+    tie_tol: float = 1e-9
+    # chosen: eq. (16) k_s "small" (deceleration floor, prevents stalling): 2.5 % of v_max
+    k_s: float = 0.05
+    # chosen: eq. (16) k_p "larger" (acceleration boost): 10 % of v_max
+    k_p: float = 0.2
+    # chosen: eq. (17) guard. |omega^{t-1}| < omega_prev_eps is "no previous turn": then
+    # |omega_bar| = |omega* - omega^{t-1}| / omega_max (relative to the full turn range).
+    omega_prev_eps: float = 1e-3
+    # chosen: eq. (16) deceleration branch uses min(|omega_bar|, omega_bar_max) so that
+    # v* >= k_s, which is what k_s is for (otherwise v* < 0 and eq. (18) stops the robot).
+    omega_bar_max: float = 1.0
+
+    # ---- gate, Algorithm 1 and eq. (13)-(14) ----
+    # chosen: eq. (14) k_omega below theta_bar (0.314 rad/s = one column of eq. 15): "agree"
+    # means the policy picked the corrected column's turn rate; 10 % of omega_max.
+    k_omega: float = 0.2
+    # chosen: eq. (14) k_nu, 10 % of v_max.
+    k_nu: float = 0.2
+    # chosen: eq. (13) [k_eta]: 50 consecutive agreeing activations before the correction is
+    # switched off for good. Tune so the switch-off lands near episode 100 (Sec. V).
+    k_eta_max: int = 50
+    # chosen: [k_risk] on risk' in [0, 1] (Algorithm 1). With risk_max = 5, 0.3 is reached near
+    # min(l) ~ 0.45 m (0.25 m clearance, ~1 step at v_max) in ordinary clutter, never by
+    # clutter alone (risk' <= 0.4 with min(l) >= l_crit). Keep RewardConfig.k_risk equal.
+    k_risk: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.n_beams % self.part != 0 or (self.n_beams // self.part) % 2 == 0:
+            raise ValueError("n_beams / part must be an odd integer (sector centred on a beam)")
+        if not 0 <= self.max_jump < self.part:
+            raise ValueError("max_jump must be in [0, part)")
+        if not 0.0 < self.k_crit <= 1.0:
+            raise ValueError("k_crit must be in (0, 1]")
+        if not self.l_min <= self.l_leng_floor < self.l_crit:
+            raise ValueError("l_leng_floor must be in [l_min, l_crit)")
+        if not 0.0 <= self.k_min <= 1.0:
+            raise ValueError("k_min must be in [0, 1]")
+        if self.n_obst_max < 1:
+            raise ValueError("n_obst_max must be >= 1")
+
+    # ---- derived ----
+    @property
+    def l_crit(self) -> float:
+        """m, eq. (7): l_crit = k_crit * l_max (0.6 m)."""
+        return self.k_crit * self.l_max
+
+    @property
+    def n_l(self) -> int:
+        """Beams per sector, n_l = N_l / part (eq. 9): 9."""
+        return self.n_beams // self.part
+
+    @property
+    def theta_bar(self) -> float:
+        """rad, eq. (15): (360 / part) * pi / 180 = 18 deg."""
+        return (360.0 / self.part) * math.pi / 180.0
+
+    @property
+    def ring_width(self) -> float:
+        """m, rings equally spaced over [0, l_max]: 0.7 m."""
+        return self.l_max / self.layer
+
+    @property
+    def l_leng_max(self) -> float:
+        """Upper bound of l_leng (eq. 7): k_l at the floor over the floor = 3.0."""
+        return self.k_l_base * (1.0 + self.k_l_gain) / self.l_leng_floor
+
+    @property
+    def n_o_max(self) -> float:
+        """Upper bound of n_o (eq. 6) at n_obst = n_obst_max: 1.0."""
+        n1 = self.n_obst_max - 1
+        return self.k_num_base * (1.0 + self.k_num_gain * n1) * n1
+
+    @property
+    def risk_max(self) -> float:
+        """Upper bound of eq. (5): mu_area <= 1, plus l_leng_max, plus n_o_max (= 5.0)."""
+        return 1.0 + self.l_leng_max + self.n_o_max

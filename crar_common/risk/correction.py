@@ -1,0 +1,127 @@
+"""Risk correction, eq. (11)-(19): the minimum-score path through the grid and the action a*.
+
+Path (eq. 11-12, PAPER_NOTES item 5): one column j_i per ring i, |j_i - j_{i+1}| <= max_jump
+columns with wrap-around (column part-1 and column 0 are adjacent), minimising the sum of the
+scores. The layer-1 column itself is free (eq. 12 only constrains adjacent rings). Solved
+exactly by dynamic programming in O(layer * part * (2 * max_jump + 1)).
+
+Tie-breaking (deterministic, totals within tie_tol count as equal):
+  1. ring 1: the column closest (circularly) to j_r, then the lower index;
+  2. ring i+1: the column closest to the chosen j_i (the smallest jump), then the lower index.
+The DP runs backwards (cost-to-go), so each of these choices is made among columns that all
+still lead to an optimal total: the result is the lexicographically preferred optimum.
+
+Action (eq. 15-19), from ring 1 only:
+  omega* = -theta_bar * dj,  dj = j_1 - j_r wrapped to [-part/2, part/2)           # eq. (15)
+  v* per eq. (16)-(17) from (v^{t-1}, omega^{t-1}), guarded at omega^{t-1} = 0
+  clipped to v in [0, v_max], omega in [-omega_max, omega_max]                       # eq. (18)-(19)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from functools import lru_cache
+
+import numpy as np
+
+from crar_common.risk.config import RiskConfig
+
+
+@lru_cache(maxsize=32)
+def _neighbours(part: int, max_jump: int) -> tuple[np.ndarray, np.ndarray]:
+    """(offs int[W], nb int[part, W]): the columns reachable from each column, W = 2m+1."""
+    offs = np.arange(-max_jump, max_jump + 1)
+    nb = (np.arange(part)[:, None] + offs[None, :]) % part
+    return offs, nb
+
+
+@lru_cache(maxsize=32)
+def _first_ring_rank(part: int, j_r: int) -> np.ndarray:
+    """float[part]: tie rank of each ring-1 column, circular distance to j_r first, then index."""
+    j = np.arange(part)
+    d = np.abs(j - j_r) % part
+    d = np.minimum(d, part - d)
+    return (d * part + j).astype(np.float64)
+
+
+def min_score_path(score: np.ndarray, max_jump: int, j_r: int = 0,
+                   tie_tol: float = 1e-9) -> tuple[np.ndarray, float]:
+    """Exact solution of eq. (11)-(12).
+
+    score: float[layer, part] (row = ring, 0 innermost; column numbering as in measurement).
+    max_jump: eq. (12)'s [theta] in columns (>= 0).
+    j_r: the robot's column, only used to break ties in ring 1.
+    Returns (columns int64[layer], total = sum_i score[i, columns[i]] as float).
+    """
+    s = np.asarray(score, dtype=np.float64)
+    layer, part = s.shape
+    offs, nb = _neighbours(part, max(int(max_jump), 0))
+    # backward DP: g[i, j] = s[i, j] + min_{|d| <= m} g[i+1, j+d]   (eq. 11 under eq. 12)
+    g = np.empty_like(s)
+    g[-1] = s[-1]
+    for i in range(layer - 2, -1, -1):
+        g[i] = s[i] + g[i + 1][nb].min(axis=1)
+    cols = np.empty(layer, dtype=np.int64)
+    # ring 1: any optimal column; ties -> closest to j_r, then lower index
+    g0 = g[0]
+    rank = np.where(g0 <= g0.min() + tie_tol, _first_ring_rank(part, j_r), np.inf)
+    j = int(np.argmin(rank))
+    cols[0] = j
+    jump_rank = np.abs(offs) * part  # + column index below
+    for i in range(1, layer):
+        cand = nb[j]
+        vals = g[i][cand]
+        rank = np.where(vals <= vals.min() + tie_tol, jump_rank + cand, np.inf)
+        j = int(cand[int(np.argmin(rank))])
+        cols[i] = j
+    total = float(s[np.arange(layer), cols].sum())
+    return cols, total
+
+
+def wrapped_column_offset(j: int, j_ref: int, part: int) -> int:
+    """j - j_ref wrapped to [-part/2, part/2): for part 20, in [-10, 9]. Positive = clockwise.
+    Half a turn (10 columns) maps to -10, i.e. eq. (15) turns left (CCW) for it."""
+    half = part // 2
+    return (int(j) - int(j_ref) + half) % part - half
+
+
+def layer_turns(columns: Sequence[int], cfg: RiskConfig) -> np.ndarray:
+    """eq. (15) for every ring: float[layer] rad/s, -theta_bar * (j_1 - j_r) for ring 1 and
+    -theta_bar * (j_i - j_{i-1}) for ring i > 1 (offsets wrapped). Unclipped."""
+    prev = [cfg.j_r, *list(columns[:-1])]
+    return np.array([-cfg.theta_bar * wrapped_column_offset(j, p, cfg.part)
+                     for j, p in zip(columns, prev, strict=True)])
+
+
+def corrected_action(columns: Sequence[int], v_prev: float, omega_prev: float,
+                     cfg: RiskConfig) -> tuple[float, float]:
+    """Corrected action a* = (v*, omega*) of eq. (15)-(19).
+
+    columns: the path of min_score_path (only columns[0], ring 1, is used).
+    v_prev, omega_prev: the action executed at t-1 (m/s, rad/s).
+    Returns (v* in [0, v_max] m/s, omega* in [-omega_max, omega_max] rad/s, CCW positive).
+
+    omega* = -theta_bar * dj (eq. 15), clipped first (eq. 19) so that v* is computed from the
+    turn rate actually commanded. Then, with omega_bar of eq. (17),
+      |omega*| >= |omega^{t-1}|: v* = v^{t-1} (1 - min(|omega_bar|, omega_bar_max)) + k_s
+      otherwise:                 v* = v^{t-1} (1 + |omega_bar|) + k_p                 # eq. (16)
+    Guard: |omega^{t-1}| < omega_prev_eps (no previous turn, eq. 17 divides by 0):
+      |omega_bar| = |omega* - omega^{t-1}| / omega_max.
+    Only the first branch can meet the guard (the second needs |omega^{t-1}| > |omega*| >= 0).
+    """
+    dj = wrapped_column_offset(columns[0], cfg.j_r, cfg.part)
+    omega = -cfg.theta_bar * dj  # eq. (15), layer 1
+    omega = min(max(omega, -cfg.omega_max), cfg.omega_max)  # eq. (19)
+    if abs(omega_prev) < cfg.omega_prev_eps:
+        w_bar = abs(omega - omega_prev) / cfg.omega_max  # guard for eq. (17)
+    else:
+        w_bar = abs((omega - omega_prev) / omega_prev)  # eq. (17)
+    if abs(omega) >= abs(omega_prev):
+        v = v_prev * (1.0 - min(w_bar, cfg.omega_bar_max)) + cfg.k_s  # eq. (16), turning harder
+    else:
+        v = v_prev * (1.0 + w_bar) + cfg.k_p  # eq. (16), turning less
+    v = min(max(v, 0.0), cfg.v_max)  # eq. (18)
+    if not math.isfinite(v):
+        v = 0.0
+    return float(v), float(omega)

@@ -1,0 +1,112 @@
+"""Risk measurement, eq. (8)-(10): a layer x part (5 x 20) score grid over the LiDAR disc.
+
+Grid geometry
+* Rings i = 0..layer-1, equally spaced over [0, l_max]: r_i = i * l_max / layer (0.7 m wide).
+* Sectors ("columns") j = 0..part-1 of 360/part = 18 deg, numbered CLOCKWISE as in the paper
+  (so eq. (15) holds with its minus sign): column j is centred at bearing -18*j deg (CCW
+  positive, 0 = heading; j_r = 0) and holds the n_l = 9 beams k with 2k deg within +-9 deg of
+  it, modulo 360. Column 5 is the robot's right, column 15 its left.
+
+Score (PAPER_NOTES item 1: higher = riskier), every term in [0, 1]:
+  score(i, j) = w_lidar * Psi_lidar + w_area * Psi_area + w_angle * Psi_angle      # eq. (8)
+* Psi_lidar (eq. 9, read on the BLOCKED part of each ray): ray h of column j has free length
+  f = clip(l_h - r_i, 0, w) inside ring i (w = ring width) and blocked fraction b = 1 - f/w;
+  Psi_lidar = k_min * max_h b + (1 - k_min) * mean of the other n_l - 1 values of b.
+  (eq. 9's min-ray + rest-of-rays structure, with "shorter ray" turned into "more blocked".)
+* Psi_area (PAPER_NOTES item 2): fraction of the cell's area beyond the hit points, per ray
+  wedge: for ray h the wedge of ring i beyond the hit is (r_{i+1}^2 - c^2) / (r_{i+1}^2 - r_i^2),
+  c = clip(l_h, r_i, r_{i+1}); averaged over the n_l equal wedges.
+* Psi_angle = |theta| / pi (eq. 10), theta = angle between column j's centre bearing and the
+  goal bearing, wrapped to [-pi, pi); the same for every ring.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+
+from crar_common.risk.config import RiskConfig
+
+
+class _Geometry(NamedTuple):
+    idx: np.ndarray  # int[part, n_l]: beam indices of each column
+    r_lo: np.ndarray  # float[layer, 1, 1] inner radius of ring i, m
+    r_hi: np.ndarray  # float[layer, 1, 1] outer radius, m
+    r_hi2: np.ndarray  # float[layer, 1] r_hi^2
+    inv_area: np.ndarray  # float[layer, 1] 1 / (r_hi^2 - r_lo^2)
+    bearing: np.ndarray  # float[part] column centre bearing, rad, CCW positive
+
+
+@lru_cache(maxsize=16)
+def _geometry(cfg: RiskConfig) -> _Geometry:
+    part, n_l, layer = cfg.part, cfg.n_l, cfg.layer
+    step = cfg.n_beams // part  # beams per 360/part degrees
+    half = (n_l - 1) // 2
+    j = np.arange(part)
+    # column j is centred on beam -step*j (mod N_l); beams -half..+half around it
+    idx = (-step * j[:, None] + np.arange(-half, half + 1)[None, :]) % cfg.n_beams
+    radii = np.linspace(0.0, cfg.l_max, layer + 1)
+    r_lo, r_hi = radii[:-1], radii[1:]
+    bearing = -j * cfg.theta_bar  # clockwise numbering
+    return _Geometry(idx=idx, r_lo=r_lo[:, None, None], r_hi=r_hi[:, None, None],
+                     r_hi2=(r_hi**2)[:, None], inv_area=(1.0 / (r_hi**2 - r_lo**2))[:, None],
+                     bearing=bearing)
+
+
+def column_bearings(cfg: RiskConfig) -> np.ndarray:
+    """float[part]: centre bearing of each column, rad, CCW positive (column j -> -j*theta_bar)."""
+    return _geometry(cfg).bearing.copy()
+
+
+def column_beams(cfg: RiskConfig) -> np.ndarray:
+    """int[part, n_l]: the beam indices of each column."""
+    return _geometry(cfg).idx.copy()
+
+
+def angle_term(goal_bearing: float, cfg: RiskConfig) -> np.ndarray:
+    """Psi_angle of eq. (10) per column: float[part] in [0, 1].
+
+    goal_bearing: rad, CCW positive, relative to the heading.
+    """
+    theta = (_geometry(cfg).bearing - goal_bearing + math.pi) % (2.0 * math.pi) - math.pi
+    return np.abs(theta) * (1.0 / math.pi)
+
+
+def score_terms(scan: np.ndarray, goal_bearing: float,
+                cfg: RiskConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three terms of eq. (8), unweighted, each in [0, 1].
+
+    scan: float[N_l] metres (beam k at +2k deg CCW); goal_bearing: rad, CCW positive.
+    Returns (psi_lidar float[layer, part], psi_area float[layer, part], psi_angle float[part]).
+    """
+    g = _geometry(cfg)
+    rays = np.asarray(scan, dtype=np.float64)[g.idx]  # (part, n_l)
+    c = np.minimum(np.maximum(rays, g.r_lo), g.r_hi)  # (layer, part, n_l): clip(l_h, r_i, r_i+1)
+    # eq. (9) on the blocked fraction b = (r_{i+1} - c) / w = 1 - clip(l_h - r_i, 0, w) / w
+    b = (g.r_hi - c) * (1.0 / cfg.ring_width)
+    b_max = b.max(axis=2)
+    b_rest = (b.sum(axis=2) - b_max) * (1.0 / (cfg.n_l - 1))
+    psi_lidar = cfg.k_min * b_max + (1.0 - cfg.k_min) * b_rest
+    # Psi_area: mean over the ray wedges of the shadowed fraction (r_hi^2 - c^2) / (r_hi^2 - r_lo^2)
+    c2_mean = np.einsum("ijh,ijh->ij", c, c) * (1.0 / cfg.n_l)
+    psi_area = (g.r_hi2 - c2_mean) * g.inv_area
+    return psi_lidar, psi_area, angle_term(goal_bearing, cfg)  # eq. (10)
+
+
+def compute_score_grid(scan: np.ndarray, goal_bearing: float, cfg: RiskConfig) -> np.ndarray:
+    """Risk score grid of eq. (8): float32[layer, part], higher = riskier.
+
+    Row i is ring i (0 = innermost, 0..0.7 m), column j the sector centred at bearing
+    -18*j deg (clockwise numbering, column 0 straight ahead). Each cell's score is in
+    [0, w_lidar + w_area + w_angle] = [0, 3].
+
+    scan: float[N_l] metres (beam k at +2k deg CCW, clipped to [l_min, l_max]).
+    goal_bearing: rad, CCW positive, relative to the heading.
+    """
+    psi_lidar, psi_area, psi_angle = score_terms(scan, goal_bearing, cfg)
+    score = cfg.w_lidar * psi_lidar + cfg.w_area * psi_area  # eq. (8), signs per PAPER_NOTES 1
+    score += cfg.w_angle * psi_angle
+    return score.astype(np.float32)

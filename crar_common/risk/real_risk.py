@@ -1,0 +1,121 @@
+"""Real (instantaneous) risk of one LiDAR scan, eq. (5)-(7), and its normalisation (eq. 25).
+
+risk^real = mu_area + l_leng + n_o                                                  # eq. (5)
+
+* mu_area: occluded fraction of the LiDAR disc of radius l_max. Beam k stands for a wedge of
+  2*pi/N_l; the part of that wedge beyond the hit point is (l_max^2 - l_k^2) / l_max^2 of it
+  (PAPER_NOTES item 8), so mu_area = mean_k (1 - (l_k / l_max)^2), in [0, 1).
+* n_o = k_num * (n_obst - 1)                                                          # eq. (6)
+  n_obst: hit beams (l < l_max) split into runs at range jumps, the scan taken as circular.
+* l_leng = k_l / min(l) if min(l) < l_crit else 0                                     # eq. (7)
+  (min(l) floored at RiskConfig.l_leng_floor, the body radius).
+
+k_num and k_l follow the monotone rules documented in RiskConfig. Input scans follow the
+project convention: float[180] metres, beam k at +2k deg CCW, already clipped to
+[l_min, l_max].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from crar_common.risk.config import RiskConfig
+
+
+@dataclass(frozen=True)
+class RealRiskTerms:
+    """The terms of eq. (5) for one scan (for logging and tests)."""
+
+    mu_area: float  # occluded fraction of the disc, [0, 1)
+    n_obst: int  # distinct obstacles found in the scan (before clipping)
+    k_num: float  # eq. (6) weight used
+    n_o: float  # eq. (6)
+    min_l: float  # m, shortest ray
+    k_l: float  # eq. (7) weight used (0 when min(l) >= l_crit)
+    l_leng: float  # eq. (7)
+    risk: float  # eq. (5), clipped to [0, risk_max]
+    risk_norm: float  # risk / risk_max, [0, 1] (eq. 25)
+
+
+def count_obstacles(scan: np.ndarray, cfg: RiskConfig) -> int:
+    """Number of distinct obstacles in a scan (eq. 6's n_obst), unclipped.
+
+    A beam hits when l < l_max - hit_eps. Beams k-1 and k (circular: 179 and 0 are neighbours)
+    are the same obstacle when both hit and |l_k - l_{k-1}| <= range_jump_abs +
+    range_jump_rel * min(l_k, l_{k-1}). Each hit beam not joined to its predecessor starts an
+    obstacle; a closed ring of joined hits (no start at all) is one obstacle.
+
+    scan: float[N_l] metres. Returns an int >= 0.
+    """
+    ranges = np.asarray(scan)
+    return _count_obstacles(ranges, ranges < (cfg.l_max - cfg.hit_eps), cfg)
+
+
+def _count_obstacles(ranges: np.ndarray, hit: np.ndarray, cfg: RiskConfig) -> int:
+    prev = np.roll(ranges, 1)  # prev[k] = l_{k-1}, wrap-around at beam 0
+    joined = hit & np.roll(hit, 1)
+    joined &= np.abs(ranges - prev) <= cfg.range_jump_abs + cfg.range_jump_rel * np.minimum(ranges, prev)
+    n = int(np.count_nonzero(hit & ~joined))
+    if n == 0 and bool(hit.any()):
+        n = 1  # every hit beam joined to its neighbour all the way round: one enclosing obstacle
+    return n
+
+
+def k_num_rule(n_obst: int, cfg: RiskConfig) -> float:
+    """Dynamic weight of eq. (6): k_num_base * (1 + k_num_gain * (n - 1)), n clipped to
+    [1, n_obst_max]; non-decreasing in n_obst."""
+    n = min(max(n_obst, 1), cfg.n_obst_max)
+    return cfg.k_num_base * (1.0 + cfg.k_num_gain * (n - 1))
+
+
+def k_l_rule(min_l: float, cfg: RiskConfig) -> float:
+    """Dynamic weight of eq. (7) for min(l) < l_crit: k_l_base * (1 + k_l_gain * (l_crit - m) /
+    (l_crit - l_leng_floor)), m = max(min(l), l_leng_floor); non-increasing in min(l).
+    Returns 0 when min(l) >= l_crit (eq. 7's second case)."""
+    l_crit = cfg.l_crit
+    if min_l >= l_crit:
+        return 0.0
+    m = max(min_l, cfg.l_leng_floor)
+    return cfg.k_l_base * (1.0 + cfg.k_l_gain * (l_crit - m) / (l_crit - cfg.l_leng_floor))
+
+
+def _terms(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float, float, float, float, float]:
+    ranges = np.asarray(scan)
+    l_max = cfg.l_max
+    # eq. (5) mu_area: mean over the equal ray wedges of the occluded fraction 1 - (l/l_max)^2
+    q = np.minimum(ranges, l_max) * (1.0 / l_max)
+    mu_area = 1.0 - float(np.dot(q, q)) / q.size
+    # eq. (6): n_o = k_num * (n_obst - 1), n_obst clipped to [1, n_obst_max]
+    n_obst = _count_obstacles(ranges, ranges < (l_max - cfg.hit_eps), cfg)
+    n_c = min(max(n_obst, 1), cfg.n_obst_max)
+    k_num = k_num_rule(n_c, cfg)
+    n_o = k_num * (n_c - 1)
+    # eq. (7): l_leng = k_l / min(l) under l_crit, min(l) floored at the body radius
+    min_l = float(ranges.min())
+    k_l = k_l_rule(min_l, cfg)
+    l_leng = k_l / max(min_l, cfg.l_leng_floor) if k_l > 0.0 else 0.0
+    return mu_area, n_obst, k_num, n_o, min_l, k_l, l_leng
+
+
+def real_risk_terms(scan: np.ndarray, cfg: RiskConfig) -> RealRiskTerms:
+    """All terms of eq. (5)-(7) for one scan (float[N_l] metres)."""
+    mu_area, n_obst, k_num, n_o, min_l, k_l, l_leng = _terms(scan, cfg)
+    risk = min(max(mu_area + l_leng + n_o, 0.0), cfg.risk_max)
+    return RealRiskTerms(mu_area=mu_area, n_obst=n_obst, k_num=k_num, n_o=n_o, min_l=min_l,
+                         k_l=k_l, l_leng=l_leng, risk=risk, risk_norm=risk / cfg.risk_max)
+
+
+def compute_real_risk(scan: np.ndarray, cfg: RiskConfig) -> float:
+    """risk^real of eq. (5), clipped to [0, risk_max] (dimensionless).
+
+    scan: float[N_l] metres (beam k at +2k deg CCW), clipped to [l_min, l_max].
+    """
+    mu_area, _, _, n_o, _, _, l_leng = _terms(scan, cfg)
+    return min(max(mu_area + l_leng + n_o, 0.0), cfg.risk_max)  # eq. (5)
+
+
+def compute_real_risk_norm(scan: np.ndarray, cfg: RiskConfig) -> float:
+    """risk^real / risk_max in [0, 1]: the normalisation of eq. (25)."""
+    return compute_real_risk(scan, cfg) / cfg.risk_max

@@ -1,0 +1,90 @@
+"""The `crar` command. Thin: parse options, call crar_common, print results."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="crar: CRAR risk-aware mapless navigation - simulate, train, evaluate, serve.")
+
+
+@app.command("eval")
+def eval_cmd(
+    policy: Annotated[str, typer.Option(help="orca | goal | random | stop | path to a checkpoint")] = "orca",
+    scene: Annotated[str, typer.Option(help="train | test1 | test2 | density0 | density5 | density10 | file.json")] = "test1",
+    episodes: Annotated[int, typer.Option(min=1)] = 100,
+    seed: Annotated[int, typer.Option()] = 0,
+    out: Annotated[Path, typer.Option(help="output prefix; writes .json and .csv")] = Path("runs/eval/result"),
+    no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
+) -> None:
+    """Evaluate a policy on seeded episodes and print a row in the layout of Table III."""
+    from crar_common.evaluation import evaluate, make_policy, write_results
+    from crar_common.metrics import format_row
+
+    try:
+        pol = make_policy(policy)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--policy") from e
+    res = evaluate(pol, scene, episodes, seed, config=getattr(pol, "env_config", None), progress=not no_progress)
+    name = getattr(pol, "name", policy)
+    if out == Path("runs/eval/result"):
+        out = Path("runs/eval") / f"{Path(name).name}_{Path(scene).stem}_s{seed}"
+    js, cs = write_results(out, name, scene, seed, res)
+    typer.echo(format_row(name, Path(scene).stem, res["aggregate"]))
+    typer.echo(f"wrote {js} and {cs}")
+
+
+@app.command("render")
+def render_cmd(
+    scene: Annotated[str, typer.Option()] = "test2",
+    seed: Annotated[int, typer.Option(help="evaluation seed; episode --index of it is drawn")] = 0,
+    index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
+    out: Annotated[Path, typer.Option()] = Path("scene.png"),
+    policy: Annotated[str | None, typer.Option(help="drive this policy and draw its trajectory")] = None,
+) -> None:
+    """Top-down picture of a scene with start, goal, obstacles, routes and optionally a driven path."""
+    import numpy as np
+
+    from crar_common.env.nav_env import NavEnv
+    from crar_common.env.scene import episode_seed, load_scene, sample_episode
+    from crar_common.render import render_scene
+
+    sc = load_scene(scene)
+    path, title = None, None
+    if policy:
+        from crar_common.evaluation import make_policy, run_episode
+
+        pol = make_policy(policy)
+        env = NavEnv(sc, getattr(pol, "env_config", None))
+        m, extra = run_episode(env, pol, episode_seed(seed, index), index)
+        env.close()
+        spec, path = extra["spec"], extra["path"]
+        title = f"{sc.name} seed {seed} ep {index}: {getattr(pol, 'name', policy)} -> {m.outcome} ({m.time_s:.1f} s)"
+    else:
+        spec = sample_episode(sc, np.random.default_rng(episode_seed(seed, index)))
+    typer.echo(f"wrote {render_scene(out, sc, spec, path, title)}")
+
+
+@app.command("scenes")
+def scenes_cmd() -> None:
+    """List the shipped scenes."""
+    from crar_common.env.scene import SCENE_NAMES, load_scene
+
+    for n in SCENE_NAMES:
+        s = load_scene(n)
+        movers = sum(o.moving for o in s.obstacles)
+        static = sum(o.kind != "wall" and not o.moving for o in s.obstacles)
+        typer.echo(json.dumps({"name": n, "size": s.size, "pedestrians": len(s.pedestrians), "static": static,
+                               "moving": movers, "time_limit_s": s.time_limit_s}))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

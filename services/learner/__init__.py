@@ -1,0 +1,1 @@
+"""crar services: thin processes around crar_common."""

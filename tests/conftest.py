@@ -1,0 +1,28 @@
+"""Shared fixtures: tiny hand-made scenes with known geometry."""
+
+from __future__ import annotations
+
+import pytest
+
+from crar_common.env.scene import EpisodeSpec, scene_from_dict
+
+
+def make_scene(obstacles=(), pedestrians=(), size=(20.0, 20.0), time_limit_s=30.0, name="unit"):
+    return scene_from_dict({
+        "name": name, "size": list(size), "time_limit_s": time_limit_s,
+        "obstacles": list(obstacles), "pedestrians": list(pedestrians), "speed_range": [1.0, 1.0],
+        "start_region": {"x": [1, size[0] - 1], "y": [1, size[1] - 1]},
+        "goal_region": {"x": [1, size[0] - 1], "y": [1, size[1] - 1]}, "min_start_goal": 1.0,
+        "spawn_clearance": 0.1,
+    })
+
+
+def spec(start, goal, n_peds=0, n_movers=0, ped_speed=1.0, mover_start=0.0, mover_speed=1.0):
+    return EpisodeSpec(start=tuple(start), goal=tuple(goal), ped_speeds=(ped_speed,) * n_peds,
+                       ped_phases=(0.0,) * n_peds, mover_start_s=(mover_start,) * n_movers,
+                       mover_speeds=(mover_speed,) * n_movers)
+
+
+@pytest.fixture
+def scene_factory():
+    return make_scene
