@@ -54,7 +54,6 @@ class RewardConfig:
     r_overtime: float = -50.0  # eq. (28); smaller than a collision so timeouts are preferred
     r_risk: float = 5.0  # eq. (28), scaled by e^{-sigma}
     t_cons: int = 3  # eq. (28): consecutive over-threshold steps before the risk penalty
-    k_risk: float = 0.5  # [k_risk], threshold on risk' (normalised risk, eq. 25)
     k_d: float = 1.0  # eq. (31) progress towards the goal, per max(d)
     k_a: float = 0.1  # eq. (31) heading improvement, per max(theta)
     k_o: float = 0.1  # eq. (31) heading deviation penalty

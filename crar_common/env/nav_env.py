@@ -39,6 +39,22 @@ def goal_polar(x: float, y: float, yaw: float, goal: tuple[float, float]) -> tup
     return math.hypot(dx, dy), geometry.wrap_angle(math.atan2(dy, dx) - yaw)
 
 
+_BEAM_BEARINGS = {}
+
+
+def robot_features(obs: np.ndarray, scan: np.ndarray, l_max: float) -> np.ndarray:
+    """The six features of the predictor's robot branch (Sec. IV-A), float32[6], from an
+    observation and its raw scan: v', omega', rho', phi', nearest range / l_max, bearing of the
+    nearest beam / pi (+ = counter-clockwise)."""
+    n = len(scan)
+    if n not in _BEAM_BEARINGS:
+        ang = np.arange(n) * (2.0 * math.pi / n)
+        _BEAM_BEARINGS[n] = (ang + math.pi) % (2.0 * math.pi) - math.pi
+    k = int(np.argmin(scan))
+    return np.array([obs[32], obs[33], obs[30], obs[31], scan[k] / l_max, _BEAM_BEARINGS[n][k] / math.pi],
+                    dtype=np.float32)
+
+
 class NavEnv(gym.Env):
     metadata = {"render_modes": []}
 
@@ -55,7 +71,6 @@ class NavEnv(gym.Env):
         limit = self.cfg.episode.time_limit_s or self.scene.time_limit_s
         self.max_steps = int(round(limit / r.dt))
         self.render_mode = render_mode
-        self._beam_angles = np.arange(r.n_beams) * (2.0 * math.pi / r.n_beams)
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -122,13 +137,8 @@ class NavEnv(gym.Env):
         return o
 
     def robot_features(self) -> np.ndarray:
-        """The six features of the predictor's robot branch (Sec. IV-A): float32[6]
-        v', omega', rho', phi', nearest range / l_max, bearing of the nearest beam / pi."""
-        r = self.cfg.robot
-        k = int(np.argmin(self.scan))
-        return np.array([self.v / r.v_max, self.omega / r.omega_max, min(1.0, self.rho / self.scene.diagonal),
-                         self.phi / math.pi, self.scan[k] / r.l_max,
-                         geometry.wrap_angle(float(self._beam_angles[k])) / math.pi], dtype=np.float32)
+        """The predictor's six robot features for the current state (see `robot_features`)."""
+        return robot_features(self._obs(), self.scan, self.cfg.robot.l_max)
 
     def _info(self, event, terms) -> dict[str, Any]:
         return {

@@ -27,6 +27,11 @@ class RewardInputs:
     risk_sigma: int = 0
 
 
+def risk_term(over_steps: int, sigma: int, cfg: RewardConfig) -> float:
+    """eq. (28): -e^{-sigma} r_risk once risk^{t+sigma} >= [k_risk] held for t_cons steps in a row."""
+    return -math.exp(-sigma) * cfg.r_risk if over_steps >= cfg.t_cons else 0.0
+
+
 def compute_reward(x: RewardInputs, cfg: RewardConfig, robot: RobotConfig) -> tuple[float, dict[str, float]]:
     """Return the total reward (eq. 27) and its terms by name."""
     terms: dict[str, float] = {}
@@ -38,8 +43,10 @@ def compute_reward(x: RewardInputs, cfg: RewardConfig, robot: RobotConfig) -> tu
         terms["arrival"] = cfg.r_arrival
     elif x.timed_out:
         terms["overtime"] = cfg.r_overtime
-    if x.risk_over_steps is not None and x.risk_over_steps >= cfg.t_cons:
-        terms["risk"] = -math.exp(-x.risk_sigma) * cfg.r_risk
+    if x.risk_over_steps is not None:
+        risk = risk_term(x.risk_over_steps, x.risk_sigma, cfg)
+        if risk:
+            terms["risk"] = risk
     # r_t, eq. (30)-(31): progress, heading improvement (on |theta|), heading deviation
     terms["goal_distance"] = cfg.k_d * (x.d_goal_prev - x.d_goal) / robot.max_d
     terms["goal_heading"] = cfg.k_a * (abs(x.theta_prev) - abs(x.theta)) / robot.max_theta

@@ -46,12 +46,14 @@ class RiskConfig:
     # chosen: clip n_obst at 11 so n_o <= 1 (same scale as mu_area); more segments than that in a
     # 180-beam scan is clutter, not extra distinct threats.
     n_obst_max: int = 11
-    # chosen: adjacent hit beams belong to different obstacles when their ranges differ by more
-    # than range_jump_abs + range_jump_rel * min(l_k, l_k+1). 0.3 m is under the robot diameter
-    # (0.4 m); the relative part tolerates oblique walls, whose neighbouring-beam range step
-    # grows with range (2 deg beam spacing).
-    range_jump_abs: float = 0.3
-    range_jump_rel: float = 0.1
+    # chosen: split the scan into obstacles with the adaptive breakpoint detector (Borges &
+    # Aldon 2004): adjacent hit points k-1, k are different obstacles when their Euclidean gap
+    #   |p_k - p_{k-1}| > range_jump_abs + min(l_k, l_{k-1}) * sin(dphi) / sin(lambda - dphi)
+    # (dphi = 2 deg beam spacing). lambda = 10 deg keeps a straight wall one obstacle down to
+    # 80 deg incidence (a fixed range-jump threshold splits oblique walls); the 0.2 m margin
+    # (half the robot's diameter) keeps walls whole at close range and absorbs noise.
+    range_jump_abs: float = 0.2
+    breakpoint_lambda_deg: float = 10.0
     # chosen: a beam "hits" when l < l_max - hit_eps (no-hit beams read l_max exactly; the
     # margin absorbs float32 rounding of the simulator's ray fraction).
     hit_eps: float = 1e-3
@@ -74,9 +76,10 @@ class RiskConfig:
     # chosen: eq. (12) [theta] = 2 columns = 36 deg between adjacent rings: smooth enough for
     # the 0.7 m ring spacing, loose enough to bend round an obstacle within the 5 rings.
     max_jump: int = 2
-    # chosen: DP totals within this many score units count as ties (then the tie-breaking rule
-    # applies); absorbs float rounding of symmetric angle terms.
-    tie_tol: float = 1e-9
+    # chosen: DP cost-to-go values within this many score units count as ties (then the
+    # tie-breaking rule applies); above the float32 rounding of the grid's scores (in [0, 3],
+    # ulp <= 2.4e-7), far below any real score difference.
+    tie_tol: float = 1e-6
     # chosen: eq. (16) k_s "small" (deceleration floor, prevents stalling): 2.5 % of v_max
     k_s: float = 0.05
     # chosen: eq. (16) k_p "larger" (acceleration boost): 10 % of v_max
@@ -97,9 +100,10 @@ class RiskConfig:
     # chosen: eq. (13) [k_eta]: 50 consecutive agreeing activations before the correction is
     # switched off for good. Tune so the switch-off lands near episode 100 (Sec. V).
     k_eta_max: int = 50
-    # chosen: [k_risk] on risk' in [0, 1] (Algorithm 1). With risk_max = 5, 0.3 is reached near
-    # min(l) ~ 0.45 m (0.25 m clearance, ~1 step at v_max) in ordinary clutter, never by
-    # clutter alone (risk' <= 0.4 with min(l) >= l_crit). Keep RewardConfig.k_risk equal.
+    # chosen: [k_risk] on risk' in [0, 1] (Algorithm 1). With risk_max = 5, risk' crosses 0.3
+    # at min(l) ~ 0.40 m for a wall ahead (0.2 m clearance, one step at v_max), ~0.35 m for a
+    # lone pedestrian, ~0.5 m in a corridor; without anything under l_crit risk' <= 0.4 and in
+    # practice < 0.2, so clutter alone does not fire. Keep RewardConfig.k_risk equal.
     k_risk: float = 0.3
 
     def __post_init__(self) -> None:
@@ -113,6 +117,8 @@ class RiskConfig:
             raise ValueError("l_leng_floor must be in [l_min, l_crit)")
         if not 0.0 <= self.k_min <= 1.0:
             raise ValueError("k_min must be in [0, 1]")
+        if not 360.0 / self.n_beams < self.breakpoint_lambda_deg < 90.0:
+            raise ValueError("breakpoint_lambda_deg must be in (beam spacing, 90)")
         if self.n_obst_max < 1:
             raise ValueError("n_obst_max must be >= 1")
 
@@ -121,6 +127,13 @@ class RiskConfig:
     def l_crit(self) -> float:
         """m, eq. (7): l_crit = k_crit * l_max (0.6 m)."""
         return self.k_crit * self.l_max
+
+    @property
+    def breakpoint_rel(self) -> float:
+        """Range-proportional part of the breakpoint threshold: sin(dphi)/sin(lambda - dphi),
+        0.2506 for dphi = 2 deg, lambda = 10 deg."""
+        dphi = 2.0 * math.pi / self.n_beams
+        return math.sin(dphi) / math.sin(math.radians(self.breakpoint_lambda_deg) - dphi)
 
     @property
     def n_l(self) -> int:

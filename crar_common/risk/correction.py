@@ -5,7 +5,8 @@ columns with wrap-around (column part-1 and column 0 are adjacent), minimising t
 scores. The layer-1 column itself is free (eq. 12 only constrains adjacent rings). Solved
 exactly by dynamic programming in O(layer * part * (2 * max_jump + 1)).
 
-Tie-breaking (deterministic, totals within tie_tol count as equal):
+Tie-breaking (deterministic; cost-to-go values within tie_tol = 1e-6 count as equal, which is
+above the float32 resolution of the score grid):
   1. ring 1: the column closest (circularly) to j_r, then the lower index;
   2. ring i+1: the column closest to the chosen j_i (the smallest jump), then the lower index.
 The DP runs backwards (cost-to-go), so each of these choices is made among columns that all
@@ -28,55 +29,60 @@ import numpy as np
 from crar_common.risk.config import RiskConfig
 
 
+def _circ(a: int, b: int, part: int) -> int:
+    d = abs(a - b) % part
+    return min(d, part - d)
+
+
 @lru_cache(maxsize=32)
-def _neighbours(part: int, max_jump: int) -> tuple[np.ndarray, np.ndarray]:
-    """(offs int[W], nb int[part, W]): the columns reachable from each column, W = 2m+1."""
+def _dp_tables(part: int, max_jump: int,
+               j_r: int) -> tuple[np.ndarray, list[int], list[list[int]]]:
+    """(nb int[part, W]: columns within max_jump of each column (W = 2m+1, may repeat when
+    2m+1 > part); first: all columns in ring-1 preference order (closest to j_r, then lower
+    index); pref[j]: the columns within max_jump of j in preference order (smallest jump,
+    then lower index))."""
     offs = np.arange(-max_jump, max_jump + 1)
     nb = (np.arange(part)[:, None] + offs[None, :]) % part
-    return offs, nb
-
-
-@lru_cache(maxsize=32)
-def _first_ring_rank(part: int, j_r: int) -> np.ndarray:
-    """float[part]: tie rank of each ring-1 column, circular distance to j_r first, then index."""
-    j = np.arange(part)
-    d = np.abs(j - j_r) % part
-    d = np.minimum(d, part - d)
-    return (d * part + j).astype(np.float64)
+    first = sorted(range(part), key=lambda c: (_circ(c, j_r, part), c))
+    pref = [sorted(set(row), key=lambda c, j=j: (_circ(c, j, part), c))
+            for j, row in enumerate(nb.tolist())]
+    return nb, first, pref
 
 
 def min_score_path(score: np.ndarray, max_jump: int, j_r: int = 0,
-                   tie_tol: float = 1e-9) -> tuple[np.ndarray, float]:
+                   tie_tol: float = 1e-6) -> tuple[np.ndarray, float]:
     """Exact solution of eq. (11)-(12).
 
     score: float[layer, part] (row = ring, 0 innermost; column numbering as in measurement).
     max_jump: eq. (12)'s [theta] in columns (>= 0).
     j_r: the robot's column, only used to break ties in ring 1.
+    tie_tol: cost-to-go values within this of the best count as ties.
     Returns (columns int64[layer], total = sum_i score[i, columns[i]] as float).
     """
     s = np.asarray(score, dtype=np.float64)
     layer, part = s.shape
-    offs, nb = _neighbours(part, max(int(max_jump), 0))
-    # backward DP: g[i, j] = s[i, j] + min_{|d| <= m} g[i+1, j+d]   (eq. 11 under eq. 12)
+    nb, first, pref = _dp_tables(part, max(int(max_jump), 0), int(j_r) % part)
+    # backward DP, eq. (11) under eq. (12): g[i, j] = s[i, j] + min_{|d| <= m} g[i+1, j+d]
     g = np.empty_like(s)
     g[-1] = s[-1]
     for i in range(layer - 2, -1, -1):
-        g[i] = s[i] + g[i + 1][nb].min(axis=1)
-    cols = np.empty(layer, dtype=np.int64)
-    # ring 1: any optimal column; ties -> closest to j_r, then lower index
-    g0 = g[0]
-    rank = np.where(g0 <= g0.min() + tie_tol, _first_ring_rank(part, j_r), np.inf)
-    j = int(np.argmin(rank))
-    cols[0] = j
-    jump_rank = np.abs(offs) * part  # + column index below
+        g[i] = s[i] + g[i + 1][nb].min(1)
+    # walk outwards choosing, among the columns whose cost-to-go is within tie_tol of the best
+    # reachable one, the first in preference order (O(layer * W) scalar work)
+    gl = g.tolist()
+    row = gl[0]
+    best = min(row) + tie_tol
+    j = next(c for c in first if row[c] <= best)
+    cols = [j]
     for i in range(1, layer):
-        cand = nb[j]
-        vals = g[i][cand]
-        rank = np.where(vals <= vals.min() + tie_tol, jump_rank + cand, np.inf)
-        j = int(cand[int(np.argmin(rank))])
-        cols[i] = j
-    total = float(s[np.arange(layer), cols].sum())
-    return cols, total
+        row = gl[i]
+        cand = pref[j]
+        best = min([row[c] for c in cand]) + tie_tol
+        j = next(c for c in cand if row[c] <= best)
+        cols.append(j)
+    sl = s.tolist()
+    total = sum(sl[i][c] for i, c in enumerate(cols))
+    return np.array(cols, dtype=np.int64), float(total)
 
 
 def wrapped_column_offset(j: int, j_ref: int, part: int) -> int:

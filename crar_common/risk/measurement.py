@@ -38,6 +38,13 @@ class _Geometry(NamedTuple):
     r_hi2: np.ndarray  # float[layer, 1] r_hi^2
     inv_area: np.ndarray  # float[layer, 1] 1 / (r_hi^2 - r_lo^2)
     bearing: np.ndarray  # float[part] column centre bearing, rad, CCW positive
+    u0: np.ndarray  # float[part] (bearing + pi) / pi, for the wrapped angle term
+    # fused form of eq. (8) (see compute_score_grid): score = k0 + k1 * min_c + sum_h c (k2 + k3 c)
+    k0: np.ndarray  # float[layer, 1]
+    k1: float
+    k2: float
+    k3: np.ndarray  # float[layer, 1, 1]
+    ones: np.ndarray  # float[n_l]
 
 
 @lru_cache(maxsize=16)
@@ -50,10 +57,20 @@ def _geometry(cfg: RiskConfig) -> _Geometry:
     idx = (-step * j[:, None] + np.arange(-half, half + 1)[None, :]) % cfg.n_beams
     radii = np.linspace(0.0, cfg.l_max, layer + 1)
     r_lo, r_hi = radii[:-1], radii[1:]
+    inv_area = 1.0 / (r_hi**2 - r_lo**2)
     bearing = -j * cfg.theta_bar  # clockwise numbering
+    # Psi_lidar = r_hi/w - alpha * min_h c - beta * sum_h c, c = clip(l_h, r_lo, r_hi):
+    #   max_h b = (r_hi - min_h c)/w and sum_h b = (n_l r_hi - sum_h c)/w, b = blocked fraction
+    # Psi_area = r_hi^2 inv_area - inv_area/n_l * sum_h c^2
+    w, k = cfg.ring_width, cfg.k_min
+    beta = (1.0 - k) / (w * (n_l - 1))
+    alpha = k / w - beta
+    k0 = cfg.w_lidar * r_hi / w + cfg.w_area * r_hi**2 * inv_area
     return _Geometry(idx=idx, r_lo=r_lo[:, None, None], r_hi=r_hi[:, None, None],
-                     r_hi2=(r_hi**2)[:, None], inv_area=(1.0 / (r_hi**2 - r_lo**2))[:, None],
-                     bearing=bearing)
+                     r_hi2=(r_hi**2)[:, None], inv_area=inv_area[:, None], bearing=bearing,
+                     u0=(bearing + math.pi) / math.pi, k0=k0[:, None],
+                     k1=-cfg.w_lidar * alpha, k2=-cfg.w_lidar * beta,
+                     k3=(-cfg.w_area * inv_area / n_l)[:, None, None], ones=np.ones(n_l))
 
 
 def column_bearings(cfg: RiskConfig) -> np.ndarray:
@@ -66,18 +83,23 @@ def column_beams(cfg: RiskConfig) -> np.ndarray:
     return _geometry(cfg).idx.copy()
 
 
+def _angle(g: _Geometry, goal_bearing: float) -> np.ndarray:
+    # |wrap(bearing - goal)| / pi = |((bearing + pi - goal)/pi mod 2) - 1|          eq. (10)
+    return np.abs((g.u0 - goal_bearing * (1.0 / math.pi)) % 2.0 - 1.0)
+
+
 def angle_term(goal_bearing: float, cfg: RiskConfig) -> np.ndarray:
     """Psi_angle of eq. (10) per column: float[part] in [0, 1].
 
     goal_bearing: rad, CCW positive, relative to the heading.
     """
-    theta = (_geometry(cfg).bearing - goal_bearing + math.pi) % (2.0 * math.pi) - math.pi
-    return np.abs(theta) * (1.0 / math.pi)
+    return _angle(_geometry(cfg), goal_bearing)
 
 
 def score_terms(scan: np.ndarray, goal_bearing: float,
                 cfg: RiskConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The three terms of eq. (8), unweighted, each in [0, 1].
+    """The three terms of eq. (8), unweighted, each in [0, 1] (reference implementation;
+    compute_score_grid evaluates the same sum in a fused form).
 
     scan: float[N_l] metres (beam k at +2k deg CCW); goal_bearing: rad, CCW positive.
     Returns (psi_lidar float[layer, part], psi_area float[layer, part], psi_angle float[part]).
@@ -91,9 +113,9 @@ def score_terms(scan: np.ndarray, goal_bearing: float,
     b_rest = (b.sum(axis=2) - b_max) * (1.0 / (cfg.n_l - 1))
     psi_lidar = cfg.k_min * b_max + (1.0 - cfg.k_min) * b_rest
     # Psi_area: mean over the ray wedges of the shadowed fraction (r_hi^2 - c^2) / (r_hi^2 - r_lo^2)
-    c2_mean = np.einsum("ijh,ijh->ij", c, c) * (1.0 / cfg.n_l)
+    c2_mean = (c * c).sum(axis=2) * (1.0 / cfg.n_l)
     psi_area = (g.r_hi2 - c2_mean) * g.inv_area
-    return psi_lidar, psi_area, angle_term(goal_bearing, cfg)  # eq. (10)
+    return psi_lidar, psi_area, _angle(g, goal_bearing)  # eq. (10)
 
 
 def compute_score_grid(scan: np.ndarray, goal_bearing: float, cfg: RiskConfig) -> np.ndarray:
@@ -105,8 +127,18 @@ def compute_score_grid(scan: np.ndarray, goal_bearing: float, cfg: RiskConfig) -
 
     scan: float[N_l] metres (beam k at +2k deg CCW, clipped to [l_min, l_max]).
     goal_bearing: rad, CCW positive, relative to the heading.
+
+    Same value as w_lidar*Psi_lidar + w_area*Psi_area + w_angle*Psi_angle of score_terms, with
+    the terms expanded into sums over the clipped rays c = clip(l_h, r_i, r_{i+1}):
+    score = k0_i + k1 * min_h c + sum_h c (k2 + k3_i c) + w_angle * Psi_angle (coefficients
+    in _geometry); about half the numpy calls of the reference form.
     """
-    psi_lidar, psi_area, psi_angle = score_terms(scan, goal_bearing, cfg)
-    score = cfg.w_lidar * psi_lidar + cfg.w_area * psi_area  # eq. (8), signs per PAPER_NOTES 1
-    score += cfg.w_angle * psi_angle
+    g = _geometry(cfg)
+    rays = np.asarray(scan)[g.idx]  # (part, n_l), beams of each column
+    c = np.minimum(np.maximum(rays, g.r_lo), g.r_hi)  # (layer, part, n_l), float64
+    min_c = np.minimum(np.maximum(rays.min(1), g.r_lo[:, 0]), g.r_hi[:, 0])  # = min_h c
+    lin_quad = (c * (g.k3 * c + g.k2)).reshape(-1, c.shape[2]) @ g.ones  # sum_h c (k2 + k3 c)
+    score = g.k0 + g.k1 * min_c
+    score += lin_quad.reshape(score.shape)
+    score += cfg.w_angle * _angle(g, goal_bearing)  # eq. (10)
     return score.astype(np.float32)

@@ -6,7 +6,8 @@ risk^real = mu_area + l_leng + n_o                                              
   2*pi/N_l; the part of that wedge beyond the hit point is (l_max^2 - l_k^2) / l_max^2 of it
   (PAPER_NOTES item 8), so mu_area = mean_k (1 - (l_k / l_max)^2), in [0, 1).
 * n_o = k_num * (n_obst - 1)                                                          # eq. (6)
-  n_obst: hit beams (l < l_max) split into runs at range jumps, the scan taken as circular.
+  n_obst: hit beams (l < l_max) split into runs at breakpoints (gaps between adjacent hit
+  points), the scan taken as circular.
 * l_leng = k_l / min(l) if min(l) < l_crit else 0                                     # eq. (7)
   (min(l) floored at RiskConfig.l_leng_floor, the body radius).
 
@@ -17,7 +18,9 @@ project convention: float[180] metres, beam k at +2k deg CCW, already clipped to
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,9 +46,10 @@ def count_obstacles(scan: np.ndarray, cfg: RiskConfig) -> int:
     """Number of distinct obstacles in a scan (eq. 6's n_obst), unclipped.
 
     A beam hits when l < l_max - hit_eps. Beams k-1 and k (circular: 179 and 0 are neighbours)
-    are the same obstacle when both hit and |l_k - l_{k-1}| <= range_jump_abs +
-    range_jump_rel * min(l_k, l_{k-1}). Each hit beam not joined to its predecessor starts an
-    obstacle; a closed ring of joined hits (no start at all) is one obstacle.
+    are the same obstacle when both hit and the Euclidean gap between their hit points is at
+    most range_jump_abs + breakpoint_rel * min(l_k, l_{k-1}) (adaptive breakpoint detector,
+    see RiskConfig). Each hit beam not joined to its predecessor starts an obstacle; a closed
+    ring of joined hits (no start at all) is one obstacle.
 
     scan: float[N_l] metres. Returns an int >= 0.
     """
@@ -53,10 +57,21 @@ def count_obstacles(scan: np.ndarray, cfg: RiskConfig) -> int:
     return _count_obstacles(ranges, ranges < (cfg.l_max - cfg.hit_eps), cfg)
 
 
+@lru_cache(maxsize=16)
+def _scan_consts(n_beams: int) -> tuple[np.ndarray, float]:
+    """(prev_idx int[N_l] with prev_idx[k] = k-1 mod N_l, 2 * (1 - cos dphi))."""
+    prev_idx = (np.arange(n_beams) - 1) % n_beams
+    return prev_idx, 2.0 * (1.0 - math.cos(2.0 * math.pi / n_beams))
+
+
 def _count_obstacles(ranges: np.ndarray, hit: np.ndarray, cfg: RiskConfig) -> int:
-    prev = np.roll(ranges, 1)  # prev[k] = l_{k-1}, wrap-around at beam 0
-    joined = hit & np.roll(hit, 1)
-    joined &= np.abs(ranges - prev) <= cfg.range_jump_abs + cfg.range_jump_rel * np.minimum(ranges, prev)
+    prev_idx, two_one_minus_cos = _scan_consts(ranges.shape[0])
+    prev = ranges[prev_idx]  # l_{k-1}, wrap-around at beam 0 (np.roll is ~10x slower)
+    # squared gap between hit points k-1, k (law of cosines): (l_k - l_{k-1})^2 + 2(1-cos) l_k l_{k-1}
+    d = ranges - prev
+    gap2 = d * d + two_one_minus_cos * (ranges * prev)
+    thr = cfg.range_jump_abs + cfg.breakpoint_rel * np.minimum(ranges, prev)
+    joined = (gap2 <= thr * thr) & hit & hit[prev_idx]
     n = int(np.count_nonzero(hit & ~joined))
     if n == 0 and bool(hit.any()):
         n = 1  # every hit beam joined to its neighbour all the way round: one enclosing obstacle
@@ -82,11 +97,10 @@ def k_l_rule(min_l: float, cfg: RiskConfig) -> float:
 
 
 def _terms(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float, float, float, float, float]:
-    ranges = np.asarray(scan)
+    ranges = np.minimum(np.asarray(scan), cfg.l_max)
     l_max = cfg.l_max
     # eq. (5) mu_area: mean over the equal ray wedges of the occluded fraction 1 - (l/l_max)^2
-    q = np.minimum(ranges, l_max) * (1.0 / l_max)
-    mu_area = 1.0 - float(np.dot(q, q)) / q.size
+    mu_area = 1.0 - float(np.dot(ranges, ranges)) / (ranges.size * l_max * l_max)
     # eq. (6): n_o = k_num * (n_obst - 1), n_obst clipped to [1, n_obst_max]
     n_obst = _count_obstacles(ranges, ranges < (l_max - cfg.hit_eps), cfg)
     n_c = min(max(n_obst, 1), cfg.n_obst_max)
