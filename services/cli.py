@@ -69,6 +69,67 @@ def render_cmd(
     typer.echo(f"wrote {render_scene(out, sc, spec, path, title)}")
 
 
+@app.command("train")
+def train_cmd(
+    local: Annotated[bool, typer.Option("--local/--distributed", help="single process (default)")] = True,
+    variant: Annotated[str, typer.Option(help="crar | td3 | ddpg | crar-rc | crar-rs | crar-sc | crar-d | sesn | o-td3")] = "crar",
+    scene: Annotated[str, typer.Option()] = "train",
+    episodes: Annotated[int, typer.Option(min=1)] = 1000,
+    seed: Annotated[int, typer.Option()] = 0,
+    run_dir: Annotated[Path | None, typer.Option(help="default runs/<variant>-s<seed>")] = None,
+    resume: Annotated[bool, typer.Option(help="continue from the newest valid checkpoint in run-dir")] = False,
+    save_replay: Annotated[bool, typer.Option(help="store the replay in checkpoints (exact resume)")] = False,
+    utd: Annotated[float | None, typer.Option(help="learner updates per env step")] = None,
+    eval_every: Annotated[int | None, typer.Option(help="episodes between evaluations on test1 (0: never)")] = None,
+    checkpoint_every: Annotated[int | None, typer.Option()] = None,
+    no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
+) -> None:
+    """Train a policy. --local runs env, acting function and learners in this process."""
+    import logging
+
+    from crar_common.run_config import make_config
+    from crar_common.training.local import LocalTrainer
+
+    if not local:
+        raise typer.BadParameter("the distributed mode runs as `crar cluster` / `crar actor` + `crar learner`",
+                                 param_hint="--distributed")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    over = {"scene": scene, "episodes": episodes, "seed": seed}
+    for k, v in (("utd", utd), ("eval_every", eval_every), ("checkpoint_every", checkpoint_every)):
+        if v is not None:
+            over[k] = v
+    try:
+        cfg = make_config(variant, **over)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--variant") from e
+    run_dir = run_dir or Path("runs") / f"{variant}-s{seed}"
+    trainer = LocalTrainer(cfg, run_dir, resume=resume, save_replay=save_replay, progress=not no_progress)
+    try:
+        summary = trainer.run()
+    except KeyboardInterrupt:
+        typer.echo(f"stopped; resume with: crar train --local --variant {variant} --run-dir {run_dir} --resume")
+        raise typer.Exit(130) from None
+    finally:
+        trainer.close()
+    typer.echo(json.dumps(summary, default=float))
+    typer.echo(f"checkpoints in {run_dir / 'checkpoints'}; evaluate with: crar eval --policy {run_dir} --scene test1")
+
+
+@app.command("risk-map")
+def risk_map_cmd(
+    scene: Annotated[str, typer.Option()] = "test2",
+    seed: Annotated[int, typer.Option()] = 0,
+    index: Annotated[int, typer.Option()] = 0,
+    step: Annotated[int, typer.Option(help="drive this many steps with --policy before drawing")] = 40,
+    policy: Annotated[str, typer.Option()] = "goal",
+    out: Annotated[Path, typer.Option()] = Path("risk.png"),
+) -> None:
+    """Fig. 4: a local top view beside the risk-score heatmap with the corrected path's cells."""
+    from crar_common.risk_map import render_risk_map
+
+    typer.echo(f"wrote {render_risk_map(out, scene, seed, index, step, policy)}")
+
+
 @app.command("scenes")
 def scenes_cmd() -> None:
     """List the shipped scenes."""

@@ -47,7 +47,7 @@ class RiskPredictorLearner:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(init_seed)
             self.net = RiskPredictorNet(cfg)
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, foreach=True)
         self.thresholds = np.asarray(cfg.mse_thresholds, np.float64)
         self.stage = 1
         self.heldout_mse = np.full(cfg.n_horizons, np.inf)  # inf: not yet evaluated

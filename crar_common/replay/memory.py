@@ -121,9 +121,11 @@ class ReplayBuffer:
             arrays["weights_version"] = np.zeros(n, np.int64)
         if not n:
             return
-        if n > self.capacity:  # only the newest `capacity` rows survive anyway
-            arrays = {k: v[n - self.capacity :] for k, v in arrays.items()}
-            self.total_added += n - self.capacity
+        if n > self.capacity:  # only the newest `capacity` rows survive; the ring position
+            skip = n - self.capacity  # advances as if all n were written one by one
+            arrays = {k: v[skip:] for k, v in arrays.items()}
+            self.ptr = (self.ptr + skip) % self.capacity
+            self.total_added += skip
             n = self.capacity
         first = min(n, self.capacity - self.ptr)
         for key, arr in arrays.items():

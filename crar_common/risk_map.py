@@ -1,0 +1,82 @@
+"""Fig. 4 of the paper: local top view beside the risk-score heatmap and the corrected path."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Wedge  # noqa: E402
+
+from crar_common.env.nav_env import NavEnv  # noqa: E402
+from crar_common.env.scene import episode_seed  # noqa: E402
+from crar_common.render import draw_scene  # noqa: E402
+from crar_common.risk import RiskConfig, compute_real_risk_norm, compute_score_grid, min_score_path  # noqa: E402
+from crar_common.risk.correction import corrected_action  # noqa: E402
+
+
+def render_risk_map(out: str | Path, scene: str = "test2", seed: int = 0, index: int = 0, step: int = 0,
+                    policy: str = "goal", cfg: RiskConfig | None = None) -> Path:
+    from crar_common.evaluation import make_policy
+
+    cfg = cfg or RiskConfig()
+    env = NavEnv(scene)
+    obs, info = env.reset(seed=episode_seed(seed, index))
+    pol = make_policy(policy)
+    pol.reset(env)
+    for _ in range(step):
+        obs, _, term, trunc, info = env.step(pol.act(obs, info))
+        if term or trunc:
+            break
+    x, y, yaw = info["pose"]
+    scan = info["scan"]
+    score = compute_score_grid(scan, info["goal_bearing"], cfg)  # eq. (8)-(10)
+    cols, total = min_score_path(score, cfg.max_jump, cfg.j_r, cfg.tie_tol)  # eq. (11)-(12)
+    v_star, w_star = corrected_action(cols, info["velocity"][0], info["velocity"][1], cfg)  # eq. (15)-(19)
+    ring = cfg.l_max / cfg.layer
+    width = 360.0 / cfg.part
+
+    fig = plt.figure(figsize=(11, 5.6), dpi=110)
+    ax = fig.add_subplot(1, 2, 1)
+    draw_scene(ax, env.scene, env.episode, None, ped_positions=env.world.ped_pos)
+    for b in env.world.dynamic_primitives()[0]:
+        ax.add_patch(plt.Rectangle((b[0] - b[2], b[1] - b[3]), 2 * b[2], 2 * b[3], fc="#d62728", alpha=0.6))
+    ang = yaw + np.arange(len(scan)) * (2 * math.pi / len(scan))
+    hit = scan < cfg.l_max - 1e-3
+    ax.plot(x + scan[hit] * np.cos(ang[hit]), y + scan[hit] * np.sin(ang[hit]), ".", ms=2, color="#2ca02c")
+    for i, j in enumerate(cols):  # selected cells, world frame; column j is 18 j deg clockwise of heading
+        th = math.degrees(yaw) - j * width
+        ax.add_patch(Wedge((x, y), (i + 1) * ring, th - width / 2, th + width / 2, width=ring, fc="yellow",
+                           ec="k", alpha=0.6))
+    ax.add_patch(plt.Circle((x, y), cfg.l_max, fill=False, ls="--", lw=0.6))
+    ax.arrow(x, y, 0.8 * math.cos(yaw), 0.8 * math.sin(yaw), width=0.05, color="k")
+    ax.set_xlim(x - 4.5, x + 4.5)
+    ax.set_ylim(y - 4.5, y + 4.5)
+    ax.set_title("(a) local top view: LiDAR hits (green), selected cells (yellow)", fontsize=9)
+
+    axp = fig.add_subplot(1, 2, 2, projection="polar")
+    axp.set_theta_zero_location("N")  # heading up
+    axp.set_theta_direction(-1)  # columns are numbered clockwise (eq. 15)
+    th_edges = np.radians(np.arange(cfg.part + 1) * width - width / 2)
+    r_edges = np.arange(cfg.layer + 1) * ring
+    mesh = axp.pcolormesh(th_edges, r_edges, score, cmap="Greys", shading="flat")
+    for i, j in enumerate(cols):
+        axp.bar(math.radians(j * width), ring, width=math.radians(width), bottom=i * ring, color="yellow",
+                edgecolor="k", alpha=0.7)
+    axp.set_xticks(np.radians(np.arange(cfg.part) * width))
+    axp.set_xticklabels([str(j) for j in range(cfg.part)], fontsize=7)
+    axp.set_yticklabels([])
+    fig.colorbar(mesh, ax=axp, fraction=0.04, label="score(i, j): darker = riskier")
+    axp.set_title(f"(b) scores, path columns {list(map(int, cols))}\nrisk'={compute_real_risk_norm(scan, cfg):.2f}"
+                  f"  a*=(v {v_star:.2f}, w {w_star:.2f})", fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    env.close()
+    return out

@@ -1,0 +1,99 @@
+"""The whole algorithm config of a run (env, risk, TD3, predictor, variant, training loop).
+
+One frozen object, hashed: actors, learner and API refuse weights made under another hash.
+Variants differ only in `VariantConfig`; every other value is identical across methods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from crar_common.agents.config import PredictorConfig, TD3Config
+from crar_common.config import EnvConfig, config_hash, from_dict, register_config, to_dict
+from crar_common.risk.config import RiskConfig
+
+
+@register_config
+@dataclass(frozen=True)
+class VariantConfig:
+    """Which CRAR parts a method uses (Table III/IV; PAPER_NOTES items 11-12)."""
+
+    name: str = "crar"
+    algo: str = "td3"  # td3 | ddpg
+    predictor: bool = True  # train and use the risk prediction network
+    state_risk: str = "predicted"  # risk' in the state: predicted | instantaneous | none (eq. 25)
+    risk_reward: bool = True  # the -e^{-sigma} r_risk term of eq. (28)
+    correction: bool = True  # the Risk Correction module with its k_eta gate (Algorithm 1)
+    approximation: str = ""  # non-empty for methods the paper does not define (SESN, O-TD3)
+
+
+VARIANTS: dict[str, VariantConfig] = {
+    "crar": VariantConfig(),
+    # baselines: no predictor, no risk reward, no correction (Sec. V-A-4 note)
+    "td3": VariantConfig("td3", "td3", False, "none", False, False),
+    "ddpg": VariantConfig("ddpg", "ddpg", False, "none", False, False),
+    # ablations, Table IV
+    "crar-rc": VariantConfig("crar-rc", state_risk="none"),  # no risk in the state
+    "crar-rs": VariantConfig("crar-rs", correction=False),  # no risk correction
+    "crar-sc": VariantConfig("crar-sc", state_risk="instantaneous"),  # instantaneous risk in the state
+    "crar-d": VariantConfig("crar-d", algo="ddpg"),  # DDPG instead of TD3
+    # labelled approximations: the paper cites these but does not describe them
+    "sesn": VariantConfig("sesn", "td3", False, "instantaneous", True, False,
+                          approximation="SESN approximated as TD3 with the instantaneous real risk in the "
+                                        "state and the risk reward; no predictor, no correction"),
+    "o-td3": VariantConfig("o-td3", "td3", False, "none", False, True,
+                           approximation="O-TD3 approximated as TD3 with the risk correction gated by the "
+                                         "instantaneous real risk only (sigma = 0); no predictor, no risk state"),
+}
+
+
+@register_config
+@dataclass(frozen=True)
+class TrainConfig:
+    """The local / distributed training loop. Chosen values; see docs/DECISIONS.md."""
+
+    scene: str = "train"
+    episodes: int = 1000  # Sec. V: 1,000 episodes per method
+    seed: int = 0
+    replay_capacity: int = 200_000
+    warmup_steps: int = 2_000  # uniform random actions before the policy acts
+    learning_starts: int = 1_000  # transitions in replay before updates begin
+    utd: float = 0.5  # learner updates per env step (update-to-data ratio)
+    eval_every: int = 50  # episodes between periodic evaluations
+    eval_scene: str = "test1"
+    eval_episodes: int = 10
+    eval_seed: int = 1000  # validation seeds, disjoint from the test seed 0
+    checkpoint_every: int = 25  # episodes
+    keep_last: int = 3
+    torch_threads: int = 2
+
+
+@register_config
+@dataclass(frozen=True)
+class CRARConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    risk: RiskConfig = field(default_factory=RiskConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    variant: VariantConfig = field(default_factory=VariantConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    @property
+    def hash(self) -> str:
+        return config_hash(self)
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CRARConfig:
+        return from_dict(cls, d)
+
+
+def make_config(variant: str = "crar", **train_overrides) -> CRARConfig:
+    """The config of a named variant, identical to every other variant but for `VariantConfig`."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
+    v = VARIANTS[variant]
+    td3 = TD3Config.ddpg() if v.algo == "ddpg" else TD3Config()
+    return CRARConfig(td3=td3, variant=v, train=replace(TrainConfig(), **train_overrides))

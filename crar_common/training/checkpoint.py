@@ -1,0 +1,178 @@
+"""Checkpoints: safetensors weights + JSON metadata (+ full trainer state), written atomically.
+
+Layout of one checkpoint directory ``<dir>/ckpt-<episode:06d>/``:
+    weights.safetensors  inference weights (policy.*, predictor.*) - what eval and /act load
+    trainer.pt           learner state: networks, targets, optimisers, counters (torch.save of
+                         tensors and plain types only; loaded with weights_only=True)
+    replay.npz           optional replay contents
+    meta.json            config, config hash, counters, curriculum stage, k_eta, RNG states, the
+                         sha256 of every other file; written last - a directory without a valid
+                         meta.json, or whose hashes do not match, is not a checkpoint.
+A checkpoint is built in ``ckpt-<n>.tmp`` and renamed into place, so readers never see half of one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+log = logging.getLogger(__name__)
+SCHEMA = 1
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_checkpoint(directory: Path, name: str, weights: dict[str, torch.Tensor], meta: dict[str, Any],
+                     trainer_state: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None) -> Path:
+    """Write checkpoint ``directory/name`` atomically and return its path."""
+    directory.mkdir(parents=True, exist_ok=True)
+    final = directory / name
+    tmp = directory / f"{name}.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    save_file({k: v.contiguous() for k, v in weights.items()}, str(tmp / "weights.safetensors"))
+    if trainer_state is not None:
+        torch.save(trainer_state, tmp / "trainer.pt")
+    if replay is not None:
+        np.savez(tmp / "replay.npz", **replay)
+    files = {p.name: _sha256(p) for p in sorted(tmp.iterdir())}
+    meta = {**meta, "schema": SCHEMA, "files": files, "written_at": time.time()}
+    with (tmp / "meta.json").open("w") as f:
+        json.dump(meta, f, indent=1, default=_json_default)
+        f.flush()
+        os.fsync(f.fileno())
+    if final.exists():
+        old = directory / f"{name}.old"
+        final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old)
+    else:
+        tmp.rename(final)
+    return final
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def read_meta(path: Path, verify: bool = True) -> dict[str, Any]:
+    """Metadata of a checkpoint directory; raises ValueError when it is incomplete or corrupt."""
+    meta_path = path / "meta.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: no readable meta.json ({e})") from e
+    if verify:
+        for fname, digest in meta.get("files", {}).items():
+            f = path / fname
+            if not f.exists() or _sha256(f) != digest:
+                raise ValueError(f"{path}: {fname} is missing or does not match its checksum")
+    return meta
+
+
+def list_checkpoints(directory: Path) -> list[Path]:
+    """Checkpoint directories (complete or not) by name, oldest first; temp dirs excluded."""
+    if not directory.exists():
+        return []
+    return sorted(p for p in directory.iterdir() if p.is_dir() and p.name.startswith("ckpt-")
+                  and not p.name.endswith((".tmp", ".old")))
+
+
+def latest_valid(directory: Path) -> Path | None:
+    """The newest checkpoint that verifies; corrupt ones are skipped with a log line."""
+    for p in reversed(list_checkpoints(directory)):
+        try:
+            read_meta(p)
+            return p
+        except ValueError as e:
+            log.warning("skipping corrupt checkpoint: %s", e)
+    return None
+
+
+def prune(directory: Path, keep_last: int) -> None:
+    for p in list_checkpoints(directory)[:-keep_last] if keep_last > 0 else []:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def load_weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_file(str(path / "weights.safetensors"))
+
+
+def load_trainer_state(path: Path) -> dict[str, Any]:
+    return torch.load(path / "trainer.pt", weights_only=True)
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint dir, a run dir (its best, else newest valid checkpoint) or a checkpoints dir."""
+    p = Path(path)
+    if p.is_file() and p.name == "weights.safetensors":
+        p = p.parent
+    if (p / "meta.json").exists():
+        return p
+    for cand in (p / "checkpoints" / "best", p / "best"):
+        if (cand / "meta.json").exists():
+            return cand
+    for d in (p / "checkpoints", p):
+        found = latest_valid(d)
+        if found is not None:
+            return found
+    raise ValueError(f"no valid checkpoint at {path}")
+
+
+class CheckpointPolicy:
+    """A trained policy for evaluation: the acting function without exploration or correction
+    (the paper evaluates the learned policy alone, Sec. IV-C). Follows the baselines' protocol."""
+
+    def __init__(self, path: str | Path, correct: bool = False):
+        from crar_common.agent import CRARAgent
+        from crar_common.agents.policy import InferencePolicy
+        from crar_common.run_config import CRARConfig
+
+        self.path = resolve_checkpoint(path)
+        meta = read_meta(self.path)
+        self.cfg = CRARConfig.from_dict(meta["config"])
+        self.env_config = self.cfg.env
+        pol = InferencePolicy(self.cfg.td3, self.cfg.predictor if self.cfg.variant.predictor else None,
+                              self.cfg.env.robot)
+        pol.load_state_dict(load_weights(self.path))
+        self.agent = CRARAgent(self.cfg, pol)
+        self.agent.set_trusted(meta.get("trusted", [False] * 3))
+        self.correct = correct
+        self.meta = meta
+        self.name = f"{self.cfg.variant.name}@{self.path.name}"
+
+    def reset(self, env) -> None:
+        self.agent.reset()
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        o = self.agent.observe(obs, info["scan"], info["goal_bearing"])
+        return self.agent.act(o, correct=self.correct).action
+
+
+def load_policy_from_checkpoint(path: str | Path) -> CheckpointPolicy:
+    return CheckpointPolicy(path)

@@ -1,0 +1,200 @@
+"""Acting function, variants, local training, checkpoints and exact resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from crar_common.agent import CRARAgent
+from crar_common.agents.config import TD3Config
+from crar_common.agents.policy import InferencePolicy
+from crar_common.config import EnvConfig, EpisodeConfig
+from crar_common.evaluation import evaluate, make_policy
+from crar_common.run_config import VARIANTS, CRARConfig, make_config
+from crar_common.training import checkpoint as ckpt
+from crar_common.training.local import LocalTrainer
+
+
+def tiny_config(variant: str = "crar", **train) -> CRARConfig:
+    """Small nets, short episodes: the loop's logic with a CI-sized budget."""
+    base = make_config(variant, **{"warmup_steps": 40, "learning_starts": 40, "utd": 0.25, "eval_every": 0,
+                                   "checkpoint_every": 2, "torch_threads": 1, **train})
+    td3 = dataclasses.replace(base.td3, batch_size=32, hidden=(32, 32))
+    pred = dataclasses.replace(base.predictor, eval_every=20, heldout_size=256)
+    env = EnvConfig(episode=EpisodeConfig(time_limit_s=6.0))  # 60 steps
+    return dataclasses.replace(base, td3=td3, predictor=pred, env=env)
+
+
+def policy_for(cfg: CRARConfig) -> InferencePolicy:
+    torch.manual_seed(0)
+    return InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
+
+
+def wall_scan(dist: float) -> np.ndarray:
+    """A flat wall `dist` metres straight ahead (perpendicular): beam at angle a reads dist / cos a
+    within the LiDAR range, l_max elsewhere."""
+    ang = np.arange(180) * 2 * np.pi / 180
+    with np.errstate(divide="ignore"):
+        r = np.where(np.cos(ang) > 0, dist / np.cos(ang), np.inf)
+    return np.clip(r, 0.12, 3.5).astype(np.float32)
+
+
+def test_variants_differ_only_in_variant_config():
+    base = make_config("crar").to_dict()
+    for name in VARIANTS:
+        d = make_config(name).to_dict()
+        assert d["variant"]["name"] == name
+        diff = {k for k in base if base[k] != d[k]}
+        allowed = {"variant", "td3"} if VARIANTS[name].algo == "ddpg" else {"variant"}
+        assert diff <= allowed, (name, diff)
+    assert VARIANTS["sesn"].approximation and VARIANTS["o-td3"].approximation
+    with pytest.raises(ValueError):
+        make_config("ppo")
+
+
+def test_config_round_trips_through_json():
+    cfg = make_config("crar-d", episodes=7)
+    again = CRARConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg and again.hash == cfg.hash
+    assert make_config("crar").hash != cfg.hash
+
+
+@pytest.mark.parametrize("mode,expected", [("none", 0.0), ("instantaneous", None)])
+def test_observe_fills_the_risk_slot(mode, expected):
+    cfg = make_config("crar-rc" if mode == "none" else "crar-sc")
+    agent = CRARAgent(cfg, policy_for(cfg))
+    scan = wall_scan(0.5)
+    o = agent.observe(np.zeros(35, np.float32), scan)
+    from crar_common.risk import compute_real_risk_norm
+
+    want = compute_real_risk_norm(scan, cfg.risk) if expected is None else expected
+    assert o.obs[34] == pytest.approx(want)
+    assert o.scans.shape == (3, 180) and np.array_equal(o.scans[0], scan)  # first frame repeated
+    assert o.feats[4] == pytest.approx(0.5 / 3.5)  # nearest range / l_max
+
+
+def test_correction_fires_on_high_risk_and_k_eta_counts_agreement():
+    cfg = make_config("crar")
+    agent = CRARAgent(cfg, policy_for(cfg))
+    o = agent.observe(np.zeros(35, np.float32), wall_scan(0.3))  # wall 0.3 m ahead: risk' well over k_risk
+    assert o.risk_now >= cfg.risk.k_risk
+    res = agent.act(o)
+    assert res.corrected and res.gate.sigma == 0  # no horizon trusted yet: the current risk triggered
+    # the executed action is a* and is stored normalised: v = (a_n + 1) / 2 * 2
+    assert res.action_norm[0] == pytest.approx(res.action[0] - 1.0, abs=1e-6)
+    # feed the policy's action = a* back as the proposal: eq. (14) counts it as agreement
+    k0 = agent.corrector.k_eta
+    a_star = res.action
+    o2 = agent.observe(np.zeros(35, np.float32), wall_scan(0.3))
+    res2 = agent.act(o2, a_n=np.array([a_star[0] - 1.0, a_star[1] / 2.0], np.float32))
+    assert res2.gate.agreed == (abs(res2.gate.omega_star - a_star[1]) <= cfg.risk.k_omega
+                                and abs(res2.gate.v_star - a_star[0]) <= cfg.risk.k_nu)
+    assert agent.corrector.k_eta == (k0 + 1 if res2.gate.agreed else 0)
+    # a free scan does not trigger
+    o3 = agent.observe(np.zeros(35, np.float32), np.full(180, 3.5, np.float32))
+    assert not agent.act(o3).corrected
+
+
+def test_baseline_variants_never_correct_or_penalise():
+    cfg = make_config("td3")
+    agent = CRARAgent(cfg, policy_for(cfg))
+    for _ in range(5):
+        res = agent.act(agent.observe(np.zeros(35, np.float32), wall_scan(0.3)))
+        assert not res.corrected and res.risk_penalty == 0.0
+
+
+def test_risk_reward_after_t_cons_steps():
+    cfg = make_config("crar-rs")  # risk reward on, correction off
+    agent = CRARAgent(cfg, policy_for(cfg))
+    pens = [agent.act(agent.observe(np.zeros(35, np.float32), wall_scan(0.3))).risk_penalty for _ in range(4)]
+    # t_cons = 3: steps 1, 2 no penalty; steps 3, 4 -e^{-0} r_risk = -5 (sigma 0: real risk)
+    assert pens == [0.0, 0.0, -5.0, -5.0]
+
+
+def _params(tr: LocalTrainer) -> np.ndarray:
+    return torch.cat([p.detach().flatten() for p in tr.td3.actor.parameters()]).numpy()
+
+
+def test_resume_continues_identically(tmp_path):
+    cfg = tiny_config("crar", episodes=4)
+    a = LocalTrainer(cfg, tmp_path / "a", save_replay=True, progress=False, tensorboard=False)
+    a.run(4)
+    a.close()
+    b = LocalTrainer(cfg, tmp_path / "b", save_replay=True, progress=False, tensorboard=False)
+    b.run(2)
+    b.close()
+    c = LocalTrainer(cfg, tmp_path / "b", resume=True, save_replay=True, progress=False, tensorboard=False)
+    assert c.episode == 2 and c.env_steps == b.env_steps and c.updates == b.updates
+    c.run(4)
+    c.close()
+    assert a.updates > 0 and (a.env_steps, a.updates) == (c.env_steps, c.updates)
+    np.testing.assert_array_equal(_params(a), _params(c))
+    ra = [json.loads(x)["return"] for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    rb = [json.loads(x)["return"] for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert ra == rb
+    # the checkpoint evaluates like any other policy
+    pol = make_policy(str(tmp_path / "a"))
+    res = evaluate(pol, "test1", episodes=1, seed=0, config=pol.env_config, progress=False)
+    assert res["aggregate"]["episodes"] == 1
+
+
+def test_resume_refuses_another_config(tmp_path):
+    cfg = tiny_config("crar", episodes=2)
+    t = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    t.run(2)
+    t.close()
+    with pytest.raises(ValueError, match="config"):
+        LocalTrainer(tiny_config("crar", episodes=2, utd=0.5), tmp_path, resume=True, progress=False,
+                     tensorboard=False)
+
+
+def test_corrupt_newest_checkpoint_is_skipped(tmp_path, caplog):
+    cfg = tiny_config("td3", episodes=4)
+    t = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    t.run(4)
+    t.close()
+    cks = ckpt.list_checkpoints(tmp_path / "checkpoints")
+    assert [p.name for p in cks] == ["ckpt-000002", "ckpt-000004"]
+    (cks[-1] / "weights.safetensors").write_bytes(b"garbage")
+    assert ckpt.latest_valid(tmp_path / "checkpoints") == cks[0]
+    assert "skipping corrupt checkpoint" in caplog.text
+    r = LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False)
+    assert r.episode == 2
+    r.close()
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_every_variant_trains_one_episode(tmp_path, variant):
+    t = LocalTrainer(tiny_config(variant, episodes=1, warmup_steps=10, learning_starts=10), tmp_path,
+                     progress=False, tensorboard=False)
+    out = t.run(1)
+    t.close()
+    assert out["episodes"] == 1 and out["updates"] >= 1
+
+
+def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "services.cli", "train", "--local", "--variant", "td3", "--episodes", "500",
+           "--run-dir", str(tmp_path), "--eval-every", "0", "--checkpoint-every", "1000", "--no-progress"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    deadline = time.time() + 60
+    while time.time() < deadline and not (tmp_path / "metrics.jsonl").exists():
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert "resume with" in out
+    found = ckpt.latest_valid(tmp_path / "checkpoints")
+    assert found is not None and ckpt.read_meta(found)["variant"] == "td3"
