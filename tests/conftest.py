@@ -26,3 +26,21 @@ def spec(start, goal, n_peds=0, n_movers=0, ped_speed=1.0, mover_start=0.0, move
 @pytest.fixture
 def scene_factory():
     return make_scene
+
+
+@pytest.fixture
+def redis_server(tmp_path):
+    from tests.redis_server import RedisServer
+
+    srv = RedisServer(tmp_path / "redis").start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def redis_client(redis_server):
+    import redis
+
+    client = redis.Redis.from_url(redis_server.url, socket_timeout=5)
+    yield client
+    client.close()

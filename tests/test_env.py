@@ -168,7 +168,7 @@ def test_pedestrian_walks_its_route_and_collides():
     # contact when ped x >= 5 - 0.5 = 4.5 -> t = 2.5 s, i.e. step 25
     env = NavEnv(make_scene([], [ped]))
     env.reset(seed=0, options={"episode": spec((5.0, 10.0, 0.0), (18.0, 18.0), n_peds=1)})
-    for k in range(1, 40):
+    for k in range(1, 40):  # noqa: B007  (k is read after the loop)
         *_, term, _, info = env.step([0.0, 0.0])
         if term:
             break
