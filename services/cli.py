@@ -130,6 +130,56 @@ def risk_map_cmd(
     typer.echo(f"wrote {render_risk_map(out, scene, seed, index, step, policy)}")
 
 
+RedisOpt = Annotated[str | None, typer.Option(help="env CRAR_REDIS_URL")]
+RunOpt = Annotated[str | None, typer.Option(help="env CRAR_RUN_ID: namespaces every Redis key")]
+VariantOpt = Annotated[str | None, typer.Option(help="env CRAR_VARIANT")]
+SeedOpt = Annotated[int | None, typer.Option(help="env CRAR_SEED")]
+ConfigOpt = Annotated[Path | None, typer.Option(help="env CRAR_CONFIG_FILE: a CRARConfig JSON")]
+
+
+@app.command("actor")
+def actor_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: VariantOpt = None, seed: SeedOpt = None,
+              config_file: ConfigOpt = None,
+              actor_id: Annotated[int | None, typer.Option(help="env CRAR_ACTOR_ID")] = None,
+              max_steps: Annotated[int | None, typer.Option(help="stop after this many env steps")] = None,
+              chunk_size: Annotated[int | None, typer.Option()] = None) -> None:
+    """Collection process: envs + acting function -> transitions to the Redis replay."""
+    from services.actor.main import main as actor_main
+
+    raise typer.Exit(actor_main(redis_url=redis_url, run_id=run_id, variant=variant, seed=seed,
+                                config_file=config_file, actor_id=actor_id, max_steps=max_steps,
+                                chunk_size=chunk_size))
+
+
+@app.command("learner")
+def learner_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: VariantOpt = None, seed: SeedOpt = None,
+                config_file: ConfigOpt = None,
+                checkpoint_dir: Annotated[Path | None, typer.Option(help="env CRAR_CHECKPOINT_DIR")] = None,
+                max_updates: Annotated[int | None, typer.Option()] = None,
+                publish_every: Annotated[int | None, typer.Option()] = None,
+                checkpoint_every: Annotated[int | None, typer.Option()] = None,
+                min_replay: Annotated[int | None, typer.Option()] = None,
+                tensorboard_dir: Annotated[Path | None, typer.Option()] = None) -> None:
+    """Training process: Redis replay -> TD3 + risk predictor -> versioned weights and checkpoints."""
+    from services.learner.main import main as learner_main
+
+    raise typer.Exit(learner_main(redis_url=redis_url, run_id=run_id, variant=variant, seed=seed,
+                                  config_file=config_file, checkpoint_dir=checkpoint_dir, max_updates=max_updates,
+                                  publish_every=publish_every, checkpoint_every=checkpoint_every,
+                                  min_replay=min_replay, tensorboard_dir=tensorboard_dir))
+
+
+@app.command("cluster")
+def cluster_cmd(actors: Annotated[int, typer.Option(min=1)] = 2, redis_url: RedisOpt = None, run_id: RunOpt = None,
+                variant: VariantOpt = None, seed: SeedOpt = None,
+                run_dir: Annotated[Path, typer.Option()] = Path("runs/cluster"),
+                duration: Annotated[float | None, typer.Option(help="seconds, then stop everything")] = None) -> None:
+    """Learner + N actors as local processes around a Redis (an already running one, or one started here)."""
+    from services.cluster import run_cluster
+
+    raise typer.Exit(run_cluster(actors, redis_url, run_id, variant, seed, run_dir, duration))
+
+
 @app.command("scenes")
 def scenes_cmd() -> None:
     """List the shipped scenes."""

@@ -75,7 +75,7 @@ class ScanAttention(nn.Module):
     Paper (Fig. 2) names "an attention module to emphasise critical regions" without its form.
     Chosen: a 1x1 convolution maps the C features at each bearing to C gates in (0, 1), one per
     channel and bearing, so the net can suppress bearings and channels that carry no risk.
-    It adds C*C + C parameters (272 for C = 16) and one cheap op.
+    It adds C*C + C parameters (272 for C = 16) and three ops (1x1 conv, sigmoid, product).
     """
 
     def __init__(self, channels: int) -> None:
@@ -84,27 +84,6 @@ class ScanAttention(nn.Module):
 
     def forward(self, h: Tensor) -> Tensor:
         return h * torch.sigmoid(self.gate(h))
-
-
-class StridedMaxPool1d(nn.Module):
-    """MaxPool1d(k) (stride k, no padding, trailing remainder dropped) as k strided slices.
-
-    Same values as ``nn.MaxPool1d(k)``; written as elementwise maxima because the CPU
-    max_pool1d kernel that records indices for autograd takes about 2 ms on [512, 16, 45]
-    here, ten times the elementwise form (the single largest cost of a predictor update).
-    """
-
-    def __init__(self, kernel: int) -> None:
-        super().__init__()
-        self.kernel = kernel
-
-    def forward(self, h: Tensor) -> Tensor:
-        k = self.kernel
-        n = (h.shape[-1] // k) * k
-        out = h[..., 0:n:k]
-        for i in range(1, k):
-            out = torch.maximum(out, h[..., i:n:k])
-        return out
 
 
 def conv_out_len(length: int, kernel: int, stride: int, pad: int) -> int:
@@ -124,7 +103,7 @@ class RiskPredictorNet(nn.Module):
     not vanish at the bounds; ``RiskPredictorLearner.predict`` clips to [0, 1].
 
     Obstacle channel: Conv1d(3->8, k5, s2) -> ReLU -> Conv1d(8->16, k5, s2) -> ReLU ->
-    attention -> max-pool 2 -> flatten (16*22 = 352) -> FC 64 -> ReLU.
+    attention -> MaxPool1d(2) -> flatten (16*22 = 352) -> FC 64 -> ReLU.
     Robot channel: FC 6->32 -> ReLU -> FC 32->64 -> ReLU.
     Fusion: concat (128) -> FC 64 -> ReLU -> heads. The heads are one Linear(64, 3): each row of
     its weight is an independent linear head for one horizon (PAPER_NOTES item 4), sharing
@@ -146,7 +125,7 @@ class RiskPredictorNet(nn.Module):
             c_in, length = c_out, conv_out_len(length, cfg.conv_kernel, cfg.conv_stride, pad)
         self.conv = nn.Sequential(*convs)
         self.attention = ScanAttention(c_in)
-        self.pool = StridedMaxPool1d(cfg.pool)
+        self.pool = nn.MaxPool1d(cfg.pool)
         self.flat_dim = c_in * (length // cfg.pool)
         self.scan_fc = nn.Sequential(nn.Linear(self.flat_dim, cfg.scan_fc), nn.ReLU())
         self.robot_fc = nn.Sequential(*_mlp([cfg.n_feats, *cfg.robot_fc]))
@@ -166,8 +145,8 @@ class FastRiskPredictor:
 
     Same maths as ``RiskPredictorNet.forward`` followed by a clip to [0, 1], on one sample
     (scans float32[3, 180] metres, feats float32[6]) -> float32[3]. Eager torch spends about
-    120 us per call in per-op dispatch for ~20 tiny ops; NumPy on the same weights takes about
-    half of that. Features are kept as [positions, channels] so each convolution is one matmul
+    0.12 ms per call (measured on the 2-core dev VM, quiet) in per-op dispatch for ~20 tiny ops;
+    NumPy on the same weights takes about 0.05-0.07 ms there (bench/bench_learner.py). Features are kept as [positions, channels] so each convolution is one matmul
     over sliding windows. Build a new one (``from_net``) whenever the net's weights change;
     tests check it against the torch forward.
     """

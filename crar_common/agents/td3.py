@@ -93,7 +93,9 @@ class TD3Learner:
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, foreach=True)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr, foreach=True)
+        self.critic_opt = torch.optim.Adam(
+            self.critics.parameters(), lr=cfg.critic_lr, foreach=True
+        )
         self.noise_gen = torch.Generator().manual_seed(noise_seed)  # target smoothing noise
         self.critic_updates = 0
         self.actor_updates = 0

@@ -21,14 +21,13 @@ from tqdm import tqdm
 
 from crar_common.agent import CRARAgent
 from crar_common.agents.policy import InferencePolicy
-from crar_common.agents.predictor import RiskPredictorLearner
-from crar_common.agents.td3 import TD3Learner
 from crar_common.env.nav_env import NavEnv
 from crar_common.env.scene import episode_seed
 from crar_common.evaluation import evaluate
 from crar_common.replay.memory import ReplayBuffer, RiskLabeler
 from crar_common.run_config import CRARConfig
 from crar_common.training import checkpoint as ckpt
+from crar_common.training.learner import CRARLearner
 
 log = logging.getLogger(__name__)
 TRAIN_SEED_OFFSET = 7919
@@ -62,8 +61,8 @@ class LocalTrainer:
         self.progress = progress
         torch.set_num_threads(t.torch_threads)
         self.env = NavEnv(t.scene, cfg.env)
-        self.td3 = TD3Learner(cfg.td3, seed=t.seed)
-        self.pred = RiskPredictorLearner(cfg.predictor, seed=t.seed) if cfg.variant.predictor else None
+        self.learner = CRARLearner(cfg)
+        self.td3, self.pred = self.learner.td3, self.learner.pred
         self.policy = InferencePolicy(cfg.td3, cfg.predictor if self.pred else None, cfg.env.robot)
         self.agent = CRARAgent(cfg, self.policy)
         self.replay = ReplayBuffer(t.replay_capacity)
@@ -71,7 +70,6 @@ class LocalTrainer:
         self.rng = np.random.default_rng(t.seed)
         self.episode = 0
         self.env_steps = 0
-        self.updates = 0
         self.credit = 0.0
         self.weights_version = 0
         self.best_sr = -1.0
@@ -93,14 +91,14 @@ class LocalTrainer:
         self._stop = False
 
     # ------------------------------------------------------------------ weights
+    @property
+    def updates(self) -> int:
+        return self.learner.updates
+
     def _sync_policy(self) -> None:
-        state = dict(self.td3.policy_state())
-        if self.pred is not None:
-            state.update(self.pred.net_state())
-        self.policy.load_state_dict(state)
+        self.policy.load_state_dict(self.learner.weights())
         self.weights_version += 1
-        if self.pred is not None:
-            self.agent.set_trusted(self.pred.trusted())
+        self.agent.set_trusted(self.learner.trusted())
 
     # ------------------------------------------------------------------ learning
     def _store(self, transitions: list[dict]) -> None:
@@ -112,18 +110,7 @@ class LocalTrainer:
                 self.replay.add_batch(batch)
 
     def _update(self) -> None:
-        batch = self.replay.sample(self.cfg.td3.batch_size, self.rng)
-        m = self.td3.update(batch)
-        if self.pred is not None:
-            m.update(self.pred.update(batch.scans, batch.feats, batch.risk_labels, batch.risk_masks))
-        self.updates += 1
-        if self.pred is not None and self.updates % self.cfg.predictor.eval_every == 0 and len(self.heldout):
-            h = self.heldout.gather(np.arange(len(self.heldout)))
-            mse = self.pred.evaluate(h.scans, h.feats, h.risk_labels, h.risk_masks)
-            if self.pred.maybe_advance(np.nan_to_num(mse, nan=np.inf)):
-                log.info("risk curriculum: horizon t+%d unlocked after %d updates", self.pred.stage, self.updates)
-            for k, v in enumerate(mse):
-                m[f"risk/heldout_mse_h{k + 1}"] = float(v)
+        m = self.learner.update(self.replay.sample(self.cfg.td3.batch_size, self.rng), self.heldout)
         if self.updates % SYNC_EVERY == 0:
             self._sync_policy()
         self._metrics = m
@@ -254,9 +241,7 @@ class LocalTrainer:
 
     def save(self, name: str | None = None) -> Path:
         self._sync_policy()
-        trainer = {"td3": self.td3.state_dict(), "torch_rng": torch.get_rng_state()}
-        if self.pred is not None:
-            trainer["predictor"] = self.pred.state_dict()
+        trainer = self.learner.state_dict()
         replay = None
         if self.save_replay:
             replay = {f"replay.{k}": v[: len(self.replay)] if self.replay.size < self.replay.capacity else v
@@ -280,12 +265,8 @@ class LocalTrainer:
         if meta["config_hash"] != self.cfg.hash:
             raise ValueError(f"checkpoint {path} was made with config {meta['config_hash']}, this run is "
                              f"{self.cfg.hash}: refusing to resume with different settings")
-        state = ckpt.load_trainer_state(path)
-        self.td3.load_state_dict(state["td3"])
-        if self.pred is not None:
-            self.pred.load_state_dict(state["predictor"])
-        torch.set_rng_state(state["torch_rng"])
-        self.episode, self.env_steps, self.updates = meta["episode"], meta["env_steps"], meta["updates"]
+        self.learner.load_state_dict(ckpt.load_trainer_state(path))
+        self.episode, self.env_steps = meta["episode"], meta["env_steps"]
         self.credit, self.weights_version, self.best_sr = meta["credit"], meta["weights_version"] - 1, meta["best_sr"]
         self.agent.load_state_dict(meta["agent"])
         self.rng.bit_generator.state = meta["rng"]

@@ -130,15 +130,19 @@ class RedisReplayWriter:
 class RedisReplaySource:
     """Learner side: reads the stream from a persisted offset into a local ReplayBuffer."""
 
-    def __init__(self, client, keys: Keys, capacity: int, config_hash: str, offset: str = "0-0"):
+    def __init__(self, client, keys: Keys, capacity: int, config_hash: str, offset: str = "0-0",
+                 heldout: ReplayBuffer | None = None, heldout_every: int = 20):
         self.client, self.keys, self.config_hash = client, keys, config_hash
         self.buffer = ReplayBuffer(capacity)
+        # rows whose (chunk seq + row) % heldout_every == 0 go to `heldout` (the predictor's
+        # curriculum is measured on data neither learner trains on)
+        self.heldout, self.heldout_every = heldout, heldout_every
         self.offset = offset
         self.received = 0
         self.bad = 0
         self.duplicates = 0
         self.last_seq: dict[int, int] = {}
-        self.weights_versions: deque[int] = deque(maxlen=256)  # of recent chunks, for policy lag
+        self.new_versions: list[int] = []  # weights version of each chunk since the consumer last took them
 
     def _ingest(self, entries) -> int:
         n = 0
@@ -155,8 +159,16 @@ class RedisReplaySource:
                 self.duplicates += 1
                 continue
             self.last_seq[chunk.actor_id] = chunk.seq
-            self.buffer.add_batch(chunk.data)
-            self.weights_versions.append(chunk.weights_version)
+            if self.heldout is not None:
+                held = (chunk.seq + np.arange(len(chunk))) % self.heldout_every == 0
+                if held.any():
+                    self.heldout.add_batch({k: v[held] for k, v in chunk.data.items()})
+                if (~held).any():
+                    self.buffer.add_batch({k: v[~held] for k, v in chunk.data.items()})
+            else:
+                self.buffer.add_batch(chunk.data)
+            self.new_versions.append(chunk.weights_version)
+            del self.new_versions[:-4096]
             n += len(chunk)
         return n
 

@@ -1,0 +1,223 @@
+"""The distributed learner loop: ingest replay, hold an explicit update-to-data ratio, train TD3 and
+the predictor (sigma curriculum), publish weights every N updates, checkpoint atomically, report.
+
+Transport-agnostic: ``source`` (poll / sample / len / received / offset / rebuild), a weight store
+(publish) and a status sink are passed in. On start it resumes from the newest valid checkpoint
+in ``ckpt_dir`` with every counter and its replay offset, and rebuilds its sampling buffer from the
+replay that is still retained.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from threading import Event
+from typing import Any
+
+import numpy as np
+
+from crar_common.run_config import CRARConfig
+from crar_common.training import checkpoint as ckpt
+from crar_common.training.learner import CRARLearner
+
+log = logging.getLogger(__name__)
+
+
+def _transport_errors() -> tuple[type[BaseException], ...]:
+    try:
+        import redis
+
+        return (redis.ConnectionError, redis.TimeoutError, ConnectionError, OSError)
+    except ImportError:  # pragma: no cover
+        return (ConnectionError, OSError)
+
+
+class LearnerService:
+    def __init__(self, cfg: CRARConfig, source, weights, ckpt_dir: str | Path,
+                 status_sink: Callable[[dict], None] | None = None,
+                 checkpoint_sink: Callable[[str, dict], None] | None = None,
+                 publish_every: int = 50, checkpoint_every: int = 2000, min_replay: int | None = None,
+                 tensorboard_dir: str | Path | None = None):
+        self.cfg = cfg
+        self.source, self.weights = source, weights
+        self.ckpt_dir = Path(ckpt_dir)
+        self.status_sink, self.checkpoint_sink = status_sink, checkpoint_sink
+        self.publish_every, self.checkpoint_every = publish_every, checkpoint_every
+        self.min_replay = cfg.train.learning_starts if min_replay is None else min_replay
+        self.learner = CRARLearner(cfg)
+        self.rng = np.random.default_rng([cfg.train.seed, 31337])
+        self.received_base = 0  # transitions received before this process (from the checkpoint)
+        self.weights_version = 0
+        self.version_updates: dict[int, int] = {}  # weights version -> learner updates when published
+        self.lags: deque[int] = deque(maxlen=512)
+        self.metrics: dict[str, float] = {}
+        self._t0 = time.monotonic()
+        self._rate_mark = (time.monotonic(), 0, 0)
+        self.rates = {"updates_per_s": 0.0, "transitions_per_s": 0.0}
+        self.redis_ok = True
+        self.last_checkpoint: str | None = None
+        self._tb = None
+        if tensorboard_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(tensorboard_dir))
+        self._resume()
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def updates(self) -> int:
+        return self.learner.updates
+
+    @property
+    def received(self) -> int:
+        return self.received_base + self.source.received
+
+    def allowed_updates(self) -> int:
+        """Updates the update-to-data ratio allows now: floor(utd * received) - updates done."""
+        if len(self.source) < self.min_replay:
+            return 0
+        return int(self.cfg.train.utd * self.received) - self.updates
+
+    # ------------------------------------------------------------------ resume / checkpoints
+    def _resume(self) -> None:
+        path = ckpt.latest_valid(self.ckpt_dir)
+        if path is None:
+            log.info("no checkpoint in %s: fresh learner", self.ckpt_dir)
+            return
+        meta = ckpt.read_meta(path)
+        if meta["config_hash"] != self.cfg.hash:
+            raise ValueError(f"checkpoint {path} has config {meta['config_hash']}, this learner runs "
+                             f"{self.cfg.hash}: point CRAR_CHECKPOINT_DIR elsewhere or use the same settings")
+        self.learner.load_state_dict(ckpt.load_trainer_state(path))
+        self.received_base = int(meta["received"])
+        self.weights_version = int(meta["weights_version"])
+        self.rng.bit_generator.state = meta["rng"]
+        restored = self.source.rebuild(meta["replay_offset"]) if meta["replay_offset"] != "0-0" else 0
+        self.source.received = 0
+        self.last_checkpoint = path.name
+        log.info("resumed from %s: %d updates, %d transitions received, sigma stage %d, offset %s "
+                 "(%d transitions restored from the stream)", path, self.updates, self.received,
+                 self.learner.sigma_stage, meta["replay_offset"], restored)
+
+    def save_checkpoint(self) -> Path:
+        name = f"ckpt-{self.updates:09d}"
+        meta = {"config": self.cfg.to_dict(), "config_hash": self.cfg.hash, "variant": self.cfg.variant.name,
+                "updates": self.updates, "received": self.received, "replay_offset": self.source.offset,
+                "weights_version": self.weights_version, "sigma_stage": self.learner.sigma_stage,
+                "heldout_mse": self.learner.heldout_mse(), "trusted": self.learner.trusted(),
+                "rng": self.rng.bit_generator.state, "episode": None}
+        path = ckpt.write_checkpoint(self.ckpt_dir, name, self.learner.weights(), meta, self.learner.state_dict())
+        ckpt.prune(self.ckpt_dir, self.cfg.train.keep_last)
+        self.last_checkpoint = name
+        if self.checkpoint_sink is not None:
+            try:
+                self.checkpoint_sink(name, {"path": str(path.resolve()), "updates": self.updates,
+                                            "weights_version": self.weights_version, "time": time.time(),
+                                            "sigma_stage": self.learner.sigma_stage})
+            except _transport_errors() as e:
+                log.warning("could not list checkpoint %s in Redis: %s", name, e)
+        return path
+
+    # ------------------------------------------------------------------ weights / status
+    def publish(self) -> None:
+        try:
+            warm = self.received < self.cfg.train.warmup_steps
+            self.weights_version = self.weights.publish(
+                self.learner.weights(), sigma_stage=self.learner.sigma_stage, trusted=self.learner.trusted(),
+                updates=self.updates, warmup=warm)
+            self.version_updates[self.weights_version] = self.updates
+            self.redis_ok = True
+        except _transport_errors() as e:
+            self.redis_ok = False
+            log.warning("weights publish failed: %s", e)
+
+    def status(self) -> dict[str, Any]:
+        return {"updates": self.updates, "received": self.received, "replay_size": len(self.source),
+                "sigma_stage": self.learner.sigma_stage, "heldout_mse": self.learner.heldout_mse(),
+                "trusted": self.learner.trusted(), "losses": {k: v for k, v in self.metrics.items()},
+                **self.rates, "policy_lag": float(np.mean(self.lags)) if self.lags else 0.0,
+                "weights_version": self.weights_version, "time": time.time(), "checkpoint": self.last_checkpoint,
+                "bad_messages": getattr(self.source, "bad", 0), "offset": self.source.offset,
+                "env_steps": self.received}
+
+    def _report(self) -> None:
+        now, u0, r0 = time.monotonic(), *self._rate_mark[1:]
+        dt = now - self._rate_mark[0]
+        if dt < 1.0:
+            return
+        self.rates = {"updates_per_s": (self.updates - u0) / dt, "transitions_per_s": (self.received - r0) / dt}
+        self._rate_mark = (now, self.updates, self.received)
+        st = self.status()
+        if self._tb is not None:
+            for k in ("replay_size", "sigma_stage", "updates_per_s", "transitions_per_s", "policy_lag"):
+                self._tb.add_scalar(f"learner/{k}", float(st[k]), self.updates)
+            for k, v in self.metrics.items():
+                self._tb.add_scalar(k, v, self.updates)
+        if self.status_sink is not None:
+            try:
+                self.status_sink(st)
+                self.redis_ok = True
+            except _transport_errors() as e:
+                self.redis_ok = False
+                log.debug("status write failed: %s", e)
+
+    # ------------------------------------------------------------------ loop
+    def _poll(self, block_ms: int) -> int:
+        n = self.source.poll(block_ms=block_ms)
+        versions = getattr(self.source, "new_versions", None)
+        if versions:
+            # policy lag: learner updates between the weights that acted and now (when consumed)
+            for v in versions:
+                self.lags.append(self.updates - self.version_updates.get(v, self.updates))
+            versions.clear()
+        return n
+
+    def run(self, stop: Event | None = None, max_updates: int | None = None, max_seconds: float | None = None) -> dict:
+        stop = stop or Event()
+        errors = _transport_errors()
+        self.publish()
+        deadline = None if max_seconds is None else time.monotonic() + max_seconds
+        delay, waiting_logged = 0.1, 0.0
+        try:
+            while not stop.is_set():
+                if max_updates is not None and self.updates >= max_updates:
+                    break
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+                try:
+                    allowed = self.allowed_updates()
+                    self._poll(block_ms=0 if allowed > 0 else 100)
+                    self.redis_ok, delay = True, 0.1
+                except errors as e:
+                    self.redis_ok = False
+                    log.warning("replay read failed (%s); retrying in %.1f s", e, delay)
+                    stop.wait(delay)
+                    delay = min(2.0, delay * 2)
+                    continue
+                allowed = self.allowed_updates()
+                if allowed <= 0:
+                    if len(self.source) < self.min_replay and time.monotonic() - waiting_logged > 10:
+                        waiting_logged = time.monotonic()
+                        log.info("waiting for replay: %d / %d transitions", len(self.source), self.min_replay)
+                    self._report()
+                    continue
+                for _ in range(min(allowed, 8)):
+                    batch = self.source.sample(self.cfg.td3.batch_size, self.rng)
+                    self.metrics = self.learner.update(batch, getattr(self.source, "heldout", None))
+                    if self.updates % self.publish_every == 0:
+                        self.publish()
+                    if self.checkpoint_every and self.updates % self.checkpoint_every == 0:
+                        self.save_checkpoint()
+                self._report()
+        finally:
+            if self.updates:
+                self.save_checkpoint()
+                self.publish()
+            self._rate_mark = (self._rate_mark[0] - 1.0, *self._rate_mark[1:])
+            self._report()
+            if self._tb is not None:
+                self._tb.close()
+        return self.status()

@@ -1,0 +1,69 @@
+"""Actor service: build the Redis adapters and run crar_common's collection loop."""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+
+from pydantic import Field
+
+from crar_common.training.actor_loop import ActorWorker
+from crar_common.transport.keys import Keys
+from crar_common.transport.replay import RedisReplayWriter
+from crar_common.transport.weights import RedisWeightStore
+from services.settings import (
+    CommonSettings,
+    build_settings,
+    connect_redis,
+    install_stop_handlers,
+    setup_logging,
+)
+
+log = logging.getLogger("crar.actor")
+
+
+class ActorSettings(CommonSettings):
+    actor_id: int = Field(0, ge=0, le=65535)
+    chunk_size: int = Field(32, ge=1, le=4096)  # transitions per Redis message
+    pull_every: int = Field(200, ge=1)  # env steps between weight pulls
+    max_pending: int = Field(20_000, ge=1)  # transitions held while Redis is away
+    max_steps: int | None = Field(None, ge=1)
+    heartbeat_ttl_s: int = Field(10, ge=2)
+    torch_threads: int = Field(1, ge=1)
+    max_ahead: int = Field(2000, ge=0)  # transitions the fleet may run ahead of the learner's UTD
+
+
+def main(**flags) -> int:
+    s = build_settings(ActorSettings, flags)
+    setup_logging(s.log_level)
+    import torch
+
+    torch.set_num_threads(s.torch_threads)
+    cfg = s.algorithm_config()
+    client = connect_redis(s.redis_url, s.redis_wait_s)
+    keys = Keys(s.run_id)
+    writer = RedisReplayWriter(client, keys, cfg.hash, s.actor_id, cfg.train.replay_capacity, s.chunk_size,
+                               s.max_pending)
+    weights = RedisWeightStore(client, keys, cfg.hash)
+
+    def status_sink(st: dict) -> None:
+        pipe = client.pipeline(transaction=False)
+        pipe.hset(keys.actors, str(s.actor_id), json.dumps(st))
+        pipe.set(keys.actor_alive(s.actor_id), 1, ex=s.heartbeat_ttl_s)
+        pipe.execute()
+
+    def progress() -> dict | None:
+        raw = client.get(keys.learner_status)
+        return json.loads(raw) if raw else None
+
+    worker = ActorWorker(cfg, s.actor_id, writer, weights, status_sink, chunk_size=s.chunk_size,
+                         pull_every=s.pull_every, progress=progress, max_ahead=s.max_ahead)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,
+             s.redis_url)
+    stats = worker.run(stop, max_steps=s.max_steps)
+    print(json.dumps({"actor_id": s.actor_id, "env_steps": stats.env_steps, "episodes": stats.episodes,
+                      "produced": stats.produced, "sent": writer.sent, "pending": writer.pending_rows}), flush=True)
+    return 0 if writer.pending_rows == 0 else 1

@@ -1,0 +1,75 @@
+"""Learner service: build the Redis adapters and run crar_common's learner loop."""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from pathlib import Path
+
+from pydantic import Field
+
+from crar_common.replay.memory import ReplayBuffer
+from crar_common.training.learner_loop import LearnerService
+from crar_common.transport.keys import Keys
+from crar_common.transport.replay import RedisReplaySource
+from crar_common.transport.weights import RedisWeightStore
+from services.settings import (
+    CommonSettings,
+    build_settings,
+    connect_redis,
+    install_stop_handlers,
+    setup_logging,
+)
+
+log = logging.getLogger("crar.learner")
+
+
+class LearnerSettings(CommonSettings):
+    checkpoint_dir: Path = Path("runs/cluster/checkpoints")
+    publish_every: int = Field(50, ge=1)  # updates between weight publications
+    checkpoint_every: int = Field(2000, ge=1)  # updates between checkpoints
+    min_replay: int | None = Field(None, ge=1)  # default: the config's learning_starts
+    max_updates: int | None = Field(None, ge=1)
+    tensorboard_dir: Path | None = None
+    torch_threads: int = Field(2, ge=1)
+
+
+def main(**flags) -> int:
+    s = build_settings(LearnerSettings, flags)
+    setup_logging(s.log_level)
+    import torch
+
+    torch.set_num_threads(s.torch_threads)
+    cfg = s.algorithm_config()
+    client = connect_redis(s.redis_url, s.redis_wait_s)
+    keys = Keys(s.run_id)
+    heldout = ReplayBuffer(cfg.predictor.heldout_size) if cfg.variant.predictor else None
+    every = max(2, round(1.0 / cfg.predictor.heldout_fraction))
+    source = RedisReplaySource(client, keys, cfg.train.replay_capacity, cfg.hash, heldout=heldout,
+                               heldout_every=every)
+
+    def status_sink(st: dict) -> None:
+        pipe = client.pipeline(transaction=False)
+        pipe.set(keys.learner_status, json.dumps(st, default=float))
+        pipe.set(keys.learner_offset, st["offset"])
+        pipe.execute()
+
+    def checkpoint_sink(name: str, info: dict) -> None:
+        client.hset(keys.checkpoints, name, json.dumps(info))
+        for old in client.hkeys(keys.checkpoints):
+            old = old.decode()
+            if not (s.checkpoint_dir / old).exists():
+                client.hdel(keys.checkpoints, old)
+
+    svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir, status_sink,
+                         checkpoint_sink, publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
+                         min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
+             cfg.hash, s.redis_url, s.checkpoint_dir)
+    final = svc.run(stop, max_updates=s.max_updates)
+    print(json.dumps({k: final[k] for k in ("updates", "received", "weights_version", "sigma_stage", "checkpoint")}),
+          flush=True)
+    return 0

@@ -1,0 +1,102 @@
+"""Process settings shared by the actor and learner services: environment variables with the
+``CRAR_`` prefix, overridden by command-line flags; validated at start with clear messages."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from urllib.parse import urlparse
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from crar_common.run_config import VARIANTS, CRARConfig, make_config
+
+log = logging.getLogger("crar")
+
+
+class CommonSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CRAR_", extra="ignore")
+
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    run_id: str = "default"
+    variant: str = "crar"
+    seed: int = 0
+    scene: str = "train"
+    utd: float = Field(0.5, gt=0)
+    config_file: Path | None = None  # a CRARConfig as JSON; replaces variant/seed/scene/utd
+    redis_wait_s: float = Field(30.0, ge=0)  # how long to wait for Redis at start
+    log_level: str = "INFO"
+
+    @field_validator("redis_url")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        u = urlparse(v)
+        if u.scheme not in ("redis", "rediss", "unix") or (u.scheme != "unix" and not u.hostname):
+            raise ValueError(f"CRAR_REDIS_URL must look like redis://host:port/db, got {v!r}")
+        return v
+
+    @field_validator("variant")
+    @classmethod
+    def _variant(cls, v: str) -> str:
+        if v not in VARIANTS:
+            raise ValueError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
+        return v
+
+    def algorithm_config(self) -> CRARConfig:
+        if self.config_file is not None:
+            return CRARConfig.from_dict(json.loads(self.config_file.read_text()))
+        return make_config(self.variant, seed=self.seed, scene=self.scene, utd=self.utd)
+
+
+def build_settings(cls, flags: dict):
+    """Settings from the environment with non-None flags on top; exit 2 with the reason if invalid."""
+    from pydantic import ValidationError
+
+    try:
+        return cls(**{k: v for k, v in flags.items() if v is not None})
+    except ValidationError as e:
+        msgs = "; ".join(f"{'.'.join(map(str, err['loc'])) or 'settings'}: {err['msg']}" for err in e.errors())
+        print(f"crar: invalid settings: {msgs}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def connect_redis(url: str, wait_s: float):
+    """A client whose server answered PING within wait_s seconds, else exit 2 saying so."""
+    import redis
+
+    client = redis.Redis.from_url(url, socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
+    deadline = time.monotonic() + wait_s
+    delay, last = 0.2, None
+    while True:
+        try:
+            client.ping()
+            return client
+        except (redis.ConnectionError, redis.TimeoutError, OSError) as e:
+            last = e
+        except redis.AuthenticationError as e:
+            print(f"crar: Redis at {url} refused the credentials: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        if time.monotonic() + delay > deadline:
+            print(f"crar: cannot reach Redis at {url} ({last}); set CRAR_REDIS_URL or --redis-url", file=sys.stderr)
+            raise SystemExit(2)
+        time.sleep(delay)
+        delay = min(2.0, delay * 2)
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def install_stop_handlers(stop) -> None:
+    import signal
+
+    def _handler(signum, frame):
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)

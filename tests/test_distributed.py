@@ -1,0 +1,171 @@
+"""The training cluster with real processes and the tests' own redis-server: faults and recovery."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import redis
+
+from crar_common.transport.keys import Keys
+from tests.test_training import tiny_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Cluster:
+    """Spawns `python -m services.learner` / `services.actor` with CRAR_* settings, like compose does."""
+
+    def __init__(self, tmp: Path, redis_url: str, run_id: str = "t"):
+        self.tmp, self.url, self.run_id = tmp, redis_url, run_id
+        cfg = tiny_config("crar", warmup_steps=100, learning_starts=100, utd=0.5)
+        self.cfg_file = tmp / "config.json"
+        self.cfg_file.write_text(json.dumps(cfg.to_dict()))
+        self.keys = Keys(run_id)
+        self.client = redis.Redis.from_url(redis_url, socket_timeout=2, socket_connect_timeout=1)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def env(self, **extra) -> dict:
+        return {**os.environ, "PYTHONUNBUFFERED": "1", "CRAR_REDIS_URL": self.url, "CRAR_RUN_ID": self.run_id,
+                "CRAR_CONFIG_FILE": str(self.cfg_file), "CRAR_CHECKPOINT_DIR": str(self.tmp / "ckpt"),
+                "CRAR_LOG_LEVEL": "INFO", **{k: str(v) for k, v in extra.items()}}
+
+    def start(self, name: str, module: str, **extra) -> subprocess.Popen:
+        log = (self.tmp / f"{name}.log").open("a")
+        p = subprocess.Popen([sys.executable, "-m", module], env=self.env(**extra), stdout=log,
+                             stderr=subprocess.STDOUT, cwd=ROOT)
+        self.procs[name] = p
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()
+
+    def status(self) -> dict:
+        try:
+            raw = self.client.get(self.keys.learner_status)
+        except redis.ConnectionError:
+            return {}
+        return json.loads(raw) if raw else {}
+
+    def actor(self, i: int) -> dict:
+        raw = self.client.hget(self.keys.actors, str(i))
+        return json.loads(raw) if raw else {}
+
+    def wait(self, cond, timeout: float, what: str):
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            try:
+                v = cond()
+            except (redis.ConnectionError, redis.TimeoutError):
+                v = None
+            if v:
+                return v
+            time.sleep(0.3)
+        logs = "\n".join(f"--- {n}\n{self.log(n)[-2000:]}" for n in self.procs)
+        raise AssertionError(f"timed out waiting for {what}\n{logs}")
+
+    def stop_all(self):
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+@pytest.fixture
+def cluster(tmp_path, redis_server):
+    c = Cluster(tmp_path, redis_server.url)
+    yield c
+    c.stop_all()
+
+
+def test_cluster_trains_and_survives_a_killed_actor(cluster):
+    c = cluster
+    c.start("learner", "services.learner", CRAR_PUBLISH_EVERY=10)
+    c.start("actor0", "services.actor", CRAR_ACTOR_ID=0)
+    c.start("actor1", "services.actor", CRAR_ACTOR_ID=1)
+    c.wait(lambda: c.status().get("updates", 0) >= 20, 90, "the first updates")
+    v0 = c.status()["weights_version"]
+    c.procs["actor0"].kill()  # kill -9 mid-run
+    u0 = c.status()["updates"]
+    c.wait(lambda: c.status().get("updates", 0) > u0 + 20, 60, "the learner to keep training without actor0")
+    assert c.procs["learner"].poll() is None
+    steps_before = c.actor(0).get("env_steps", 0)
+    c.start("actor0b", "services.actor", CRAR_ACTOR_ID=0)  # rejoins under the same id
+    c.wait(lambda: c.actor(0).get("env_steps", 0) > 0 and c.actor(0)["env_steps"] != steps_before
+           and c.client.exists(c.keys.actor_alive(0)), 60, "the restarted actor to report")
+    r0 = c.status()["received"]
+    c.wait(lambda: c.status().get("received", 0) > r0, 60, "transitions from the rejoined fleet")
+    st = c.status()
+    assert st["weights_version"] > v0 and st["replay_size"] > 0
+    assert c.actor(1)["k_eta"] >= 0 and "correction_on" in c.actor(1)
+
+
+def test_redis_outage_loses_nothing(cluster, redis_server):
+    c = cluster
+    c.start("learner", "services.learner", CRAR_PUBLISH_EVERY=10)
+    for i in (0, 1):
+        c.start(f"actor{i}", "services.actor", CRAR_ACTOR_ID=i, CRAR_MAX_STEPS=1500, CRAR_MAX_AHEAD=100000)
+    c.wait(lambda: c.status().get("received", 0) > 200, 90, "transitions flowing")
+    redis_server.stop()
+    time.sleep(10)
+    assert all(p.poll() is None for p in c.procs.values()), "a process died while Redis was away"
+    redis_server.start()
+    for i in (0, 1):
+        assert c.procs[f"actor{i}"].wait(timeout=120) == 0, c.log(f"actor{i}")
+    produced = sum(json.loads(c.log(f"actor{i}").strip().splitlines()[-1])["produced"] for i in (0, 1))
+    assert produced == 3000
+    assert any("replay send failed" in c.log(f"actor{i}") for i in (0, 1))  # the outage was felt and buffered
+    c.wait(lambda: c.status().get("received") == produced, 60, "the learner to receive every transition")
+    assert c.procs["learner"].poll() is None
+    assert sum(int(v) for v in c.client.hgetall(c.keys.produced).values()) == produced
+
+
+def test_killed_learner_resumes_from_its_checkpoint(cluster):
+    c = cluster
+    c.start("learner", "services.learner", CRAR_CHECKPOINT_EVERY=40, CRAR_PUBLISH_EVERY=10)
+    c.start("actor0", "services.actor", CRAR_ACTOR_ID=0)
+    ckpt_dir = c.tmp / "ckpt"
+
+    def a_checkpoint():
+        from crar_common.training.checkpoint import latest_valid, read_meta
+
+        p = latest_valid(ckpt_dir) if ckpt_dir.exists() else None
+        return read_meta(p) if p is not None and read_meta(p)["updates"] >= 80 else None
+
+    meta = c.wait(a_checkpoint, 120, "a checkpoint with >= 80 updates")
+    c.procs["learner"].kill()  # kill -9
+    c.procs["learner"].wait()
+    from crar_common.training.checkpoint import latest_valid, read_meta
+
+    meta = read_meta(latest_valid(ckpt_dir))  # the newest one written before the kill
+    c.start("learner2", "services.learner", CRAR_CHECKPOINT_EVERY=40, CRAR_PUBLISH_EVERY=10)
+    c.wait(lambda: "resumed from" in c.log("learner2"), 60, "the new learner to resume")
+    line = next(x for x in c.log("learner2").splitlines() if "resumed from" in x)
+    assert f"{meta['updates']} updates" in line and f"sigma stage {meta['sigma_stage']}" in line
+    assert f"offset {meta['replay_offset']}" in line
+    st = c.wait(lambda: (s := c.status()) and s.get("updates", 0) > meta["updates"] and s, 60, "training to go on")
+    assert st["received"] >= meta["received"] and st["sigma_stage"] >= meta["sigma_stage"]
+
+
+def test_bad_settings_fail_fast_with_a_clear_message(tmp_path):
+    env = {**os.environ, "CRAR_REDIS_URL": "redis://127.0.0.1:1/0", "CRAR_REDIS_WAIT_S": "0.5"}
+    out = subprocess.run([sys.executable, "-m", "services.actor"], env=env, capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and "cannot reach Redis at redis://127.0.0.1:1/0" in out.stderr
+    env = {**os.environ, "CRAR_REDIS_URL": "http://x"}
+    out = subprocess.run([sys.executable, "-m", "services.learner"], env=env, capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and "redis://host:port/db" in out.stderr
+    out = subprocess.run([sys.executable, "-m", "services.actor", "--variant", "ppo"], env=os.environ,
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and "unknown variant" in out.stderr
