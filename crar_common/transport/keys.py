@@ -47,6 +47,10 @@ class Keys:
     def actors(self) -> str:  # hash actor_id -> JSON status (with a heartbeat time)
         return self._k("actors")
 
+    @property
+    def actor_ids(self) -> str:  # counter handing out actor ids to replicas that were given none
+        return self._k("actor_ids")
+
     def actor_alive(self, actor_id: int | str) -> str:  # expiring heartbeat key
         return self._k("actor", str(actor_id), "alive")
 

@@ -24,7 +24,7 @@ log = logging.getLogger("crar.actor")
 
 
 class ActorSettings(CommonSettings):
-    actor_id: int = Field(0, ge=0, le=65535)
+    actor_id: int | None = Field(None, ge=0, le=65535)  # None: a fresh id from a Redis counter (replicas)
     chunk_size: int = Field(32, ge=1, le=4096)  # transitions per Redis message
     pull_every: int = Field(200, ge=1)  # env steps between weight pulls
     max_pending: int = Field(20_000, ge=1)  # transitions held while Redis is away
@@ -34,15 +34,16 @@ class ActorSettings(CommonSettings):
     max_ahead: int = Field(2000, ge=0)  # transitions the fleet may run ahead of the learner's UTD
 
 
-def main(**flags) -> int:
-    s = build_settings(ActorSettings, flags)
-    setup_logging(s.log_level)
+def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
+    """Redis adapters + the collection loop, from validated settings (also used by the Ray job)."""
     import torch
 
     torch.set_num_threads(s.torch_threads)
     cfg = s.algorithm_config()
     client = connect_redis(s.redis_url, s.redis_wait_s)
     keys = Keys(s.run_id)
+    if s.actor_id is None:  # compose / k8s replicas share one environment: take the next free id
+        s.actor_id = int(client.incr(keys.actor_ids)) % 65536
     writer = RedisReplayWriter(client, keys, cfg.hash, s.actor_id, cfg.train.replay_capacity, s.chunk_size,
                                s.max_pending)
     weights = RedisWeightStore(client, keys, cfg.hash)
@@ -59,10 +60,17 @@ def main(**flags) -> int:
 
     worker = ActorWorker(cfg, s.actor_id, writer, weights, status_sink, chunk_size=s.chunk_size,
                          pull_every=s.pull_every, progress=progress, max_ahead=s.max_ahead)
-    stop = threading.Event()
-    install_stop_handlers(stop)
     log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,
              s.redis_url)
+    return worker, writer
+
+
+def main(**flags) -> int:
+    s = build_settings(ActorSettings, flags)
+    setup_logging(s.log_level)
+    worker, writer = build_worker(s)
+    stop = threading.Event()
+    install_stop_handlers(stop)
     stats = worker.run(stop, max_steps=s.max_steps)
     print(json.dumps({"actor_id": s.actor_id, "env_steps": stats.env_steps, "episodes": stats.episodes,
                       "produced": stats.produced, "sent": writer.sent, "pending": writer.pending_rows}), flush=True)

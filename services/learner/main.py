@@ -35,9 +35,8 @@ class LearnerSettings(CommonSettings):
     torch_threads: int = Field(2, ge=1)
 
 
-def main(**flags) -> int:
-    s = build_settings(LearnerSettings, flags)
-    setup_logging(s.log_level)
+def build_learner(s: LearnerSettings) -> LearnerService:
+    """Redis adapters + the learner loop, from validated settings (also used by the Ray job)."""
     import torch
 
     torch.set_num_threads(s.torch_threads)
@@ -65,10 +64,17 @@ def main(**flags) -> int:
     svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir, status_sink,
                          checkpoint_sink, publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
                          min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir)
-    stop = threading.Event()
-    install_stop_handlers(stop)
     log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
              cfg.hash, s.redis_url, s.checkpoint_dir)
+    return svc
+
+
+def main(**flags) -> int:
+    s = build_settings(LearnerSettings, flags)
+    setup_logging(s.log_level)
+    svc = build_learner(s)
+    stop = threading.Event()
+    install_stop_handlers(stop)
     final = svc.run(stop, max_updates=s.max_updates)
     print(json.dumps({k: final[k] for k in ("updates", "received", "weights_version", "sigma_stage", "checkpoint")}),
           flush=True)

@@ -1,0 +1,108 @@
+"""Scale-out with Ray: N actor workers as Ray actors (one CPU each) plus the learner, Redis
+staying the data plane. Submit with
+
+    ray job submit --address http://127.0.0.1:8265 --working-dir . -- \\
+        python -m services.ray_job --actors 4 --duration 600
+
+Settings are the services' (CRAR_* environment variables, e.g. CRAR_REDIS_URL, CRAR_RUN_ID,
+CRAR_VARIANT), passed to the job with ``--runtime-env-json '{"env_vars": {...}}'`` or flags here.
+A Ray actor that dies is restarted by Ray (``max_restarts=-1``) and its loop is started again;
+it rejoins under a fresh actor id.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+
+log = logging.getLogger("crar.ray_job")
+
+
+def _settings(kind: str, overrides: dict):
+    from services.settings import build_settings
+
+    if kind == "actor":
+        from services.actor.main import ActorSettings as cls
+    else:
+        from services.learner.main import LearnerSettings as cls
+    return build_settings(cls, overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.ray_job")
+    ap.add_argument("--actors", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=600.0, help="seconds of training, then stop")
+    ap.add_argument("--learner-cpus", type=float, default=1.0)
+    ap.add_argument("--redis-url")
+    ap.add_argument("--run-id")
+    ap.add_argument("--variant")
+    ap.add_argument("--checkpoint-dir")
+    ap.add_argument("--config-file")
+    ap.add_argument("--address", default=os.environ.get("RAY_ADDRESS", "auto"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    import ray
+
+    common = {k: v for k, v in {"redis_url": args.redis_url, "run_id": args.run_id, "variant": args.variant,
+                                "config_file": args.config_file}.items() if v is not None}
+    learner_over = {**common, **({"checkpoint_dir": args.checkpoint_dir} if args.checkpoint_dir else {})}
+    _settings("actor", common)  # validate here, before anything is scheduled
+    _settings("learner", learner_over)
+    env_vars = {k: v for k, v in os.environ.items() if k.startswith("CRAR_")}
+    try:  # run directly: hand the CRAR_* settings to the workers
+        ray.init(address=args.address, runtime_env={"env_vars": env_vars}, log_to_driver=True)
+    except ValueError:  # under `ray job submit` the job's runtime env already carries them
+        ray.init(address=args.address, log_to_driver=True)
+
+    @ray.remote(num_cpus=args.learner_cpus, max_restarts=-1)
+    class Learner:
+        def run(self, duration: float) -> dict:
+            from services.learner.main import build_learner
+
+            svc = build_learner(_settings("learner", learner_over))
+            return svc.run(max_seconds=duration)
+
+    @ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)
+    class Actor:
+        def run(self, until: float) -> dict:
+            from threading import Event, Thread
+
+            from services.actor.main import build_worker
+
+            worker, writer = build_worker(_settings("actor", common))
+            stop = Event()
+            Thread(target=lambda: (stop.wait(max(0.0, until - time.time())), stop.set()), daemon=True).start()
+            st = worker.run(stop)
+            return {"actor_id": worker.actor_id, "env_steps": st.env_steps, "episodes": st.episodes,
+                    "produced": st.produced, "sent": writer.sent}
+
+    until = time.time() + args.duration
+    learner = Learner.remote()
+    learner_ref = learner.run.remote(args.duration + 5.0)
+    actors = [Actor.remote() for _ in range(args.actors)]
+    pending = {a.run.remote(until): a for a in actors}
+    results = []
+    while pending:
+        done, _ = ray.wait(list(pending), timeout=5.0)
+        for ref in done:
+            actor = pending.pop(ref)
+            try:
+                results.append(ray.get(ref))
+            except ray.exceptions.RayActorError as e:  # died; Ray restarts it, we start its loop again
+                log.warning("actor died (%s); restarting its loop", e.__class__.__name__)
+                if time.time() < until:
+                    pending[actor.run.remote(until)] = actor
+    final = ray.get(learner_ref)
+    summary = {"actors": results, "learner": {k: final.get(k) for k in ("updates", "received", "weights_version",
+                                                                         "sigma_stage", "checkpoint")}}
+    print(json.dumps(summary), flush=True)
+    ok = final.get("received", 0) > 0 and final.get("weights_version", 0) > 0
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
