@@ -82,6 +82,7 @@ def train_cmd(
     utd: Annotated[float | None, typer.Option(help="learner updates per env step")] = None,
     eval_every: Annotated[int | None, typer.Option(help="episodes between evaluations on test1 (0: never)")] = None,
     checkpoint_every: Annotated[int | None, typer.Option()] = None,
+    torch_threads: Annotated[int | None, typer.Option(help="torch CPU threads (default 2)")] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
 ) -> None:
     """Train a policy. --local runs env, acting function and learners in this process."""
@@ -95,7 +96,8 @@ def train_cmd(
                                  param_hint="--distributed")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     over = {"scene": scene, "episodes": episodes, "seed": seed}
-    for k, v in (("utd", utd), ("eval_every", eval_every), ("checkpoint_every", checkpoint_every)):
+    for k, v in (("utd", utd), ("eval_every", eval_every), ("checkpoint_every", checkpoint_every),
+                 ("torch_threads", torch_threads)):
         if v is not None:
             over[k] = v
     try:
