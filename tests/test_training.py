@@ -16,7 +16,6 @@ import pytest
 import torch
 
 from crar_common.agent import CRARAgent
-from crar_common.agents.config import TD3Config
 from crar_common.agents.policy import InferencePolicy
 from crar_common.config import EnvConfig, EpisodeConfig
 from crar_common.evaluation import evaluate, make_policy
