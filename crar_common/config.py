@@ -75,6 +75,11 @@ class EpisodeConfig:
 
 @dataclass(frozen=True)
 class EnvConfig:
+    # rho_max of eq. (22). The paper: "the diagonal length of the environment". We fix it to the
+    # diagonal of the 40 x 60 m training environment for every scene (and for deployment), so a
+    # given distance is the same input in every test scene and on a real robot; per-scene
+    # diagonals made test env 1 (20 x 30 m) look like distances the policy never saw.
+    rho_max: float = math.hypot(40.0, 60.0)
     robot: RobotConfig = field(default_factory=RobotConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)

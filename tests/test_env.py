@@ -77,8 +77,9 @@ def test_sector_averaging_eq3():
 
 def test_observation_layout():
     env, obs, info = env_with([], (2.0, 2.0, 0.0), (5.0, 6.0))
-    # rho = |(3, 4)| = 5, diagonal of 20x20 = 28.284 -> rho' = 0.17678; phi = atan2(4, 3) = 0.9273 -> /pi = 0.29517
-    assert obs[30] == pytest.approx(5.0 / math.hypot(20, 20), rel=1e-5)
+    # rho = |(3, 4)| = 5, rho_max = diagonal of the 40x60 training hall = 72.111 -> rho' = 0.069338;
+    # phi = atan2(4, 3) = 0.9273 -> /pi = 0.29517
+    assert obs[30] == pytest.approx(5.0 / math.hypot(40, 60), rel=1e-5)
     assert obs[31] == pytest.approx(math.atan2(4, 3) / math.pi, rel=1e-5)
     obs, *_ = env.step([1.0, -1.0])
     assert obs[32] == pytest.approx(0.5) and obs[33] == pytest.approx(-0.5)

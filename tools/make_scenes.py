@@ -123,7 +123,7 @@ def train_scene() -> dict:
         "pedestrians": [{"route": r, "radius": 0.3} for r in routes],
         "speed_range": [0.5, 1.5],
         "start_region": {"x": [2, 38], "y": [2, 58]}, "goal_region": {"x": [2, 38], "y": [2, 58]},
-        "min_start_goal": 6.0, "max_start_goal": 20.0,
+        "min_start_goal": 6.0, "max_start_goal": 30.0,
     }
 
 

@@ -2,7 +2,7 @@
 
 Observation (eq. 20-26), float32[35]:
     [0:30]  LiDAR sectors, eq. (3) averaged over n_alpha = 6 beams, / l_max      in [0, 1]
-    [30]    rho'   = distance to goal / scene diagonal (eq. 20, 22)              in [0, 1]
+    [30]    rho'   = distance to goal / rho_max (eq. 20, 22; EnvConfig.rho_max)  in [0, 1]
     [31]    phi'   = bearing of the goal / pi (eq. 21, 23; + = counter-clockwise) in [-1, 1]
     [32]    v'     = last applied v / v_max (eq. 24)                             in [0, 1]
     [33]    omega' = last applied omega / omega_max (eq. 24)                     in [-1, 1]
@@ -71,6 +71,7 @@ class NavEnv(gym.Env):
         limit = self.cfg.episode.time_limit_s or self.scene.time_limit_s
         self.max_steps = int(round(limit / r.dt))
         self.render_mode = render_mode
+        self.rho_max = self.cfg.rho_max if self.cfg.rho_max > 0 else self.scene.diagonal
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -129,7 +130,7 @@ class NavEnv(gym.Env):
         r = self.cfg.robot
         o = np.empty(OBS_DIM, dtype=np.float32)
         o[:30] = lidar_sectors(self.scan, r.n_alpha, r.l_max) / r.l_max  # eq. (3), (22)
-        o[30] = min(1.0, self.rho / self.scene.diagonal)  # eq. (22)
+        o[30] = min(1.0, self.rho / self.rho_max)  # eq. (22)
         o[31] = self.phi / math.pi  # eq. (23)
         o[32] = self.v / r.v_max  # eq. (24)
         o[33] = self.omega / r.omega_max
