@@ -28,7 +28,12 @@ from crar_common.agents.policy import InferencePolicy
 from crar_common.baselines import GoalSeekPolicy
 from crar_common.env.nav_env import NavEnv
 from crar_common.replay.memory import ReplayBuffer
-from crar_common.risk import compute_real_risk_norm, compute_score_grid, corrected_action, min_score_path
+from crar_common.risk import (
+    compute_real_risk_norm,
+    compute_score_grid,
+    corrected_action,
+    min_score_path,
+)
 from crar_common.run_config import make_config
 from crar_common.training.learner import CRARLearner
 

@@ -195,6 +195,11 @@ def scenes_cmd() -> None:
                                "moving": movers, "time_limit_s": s.time_limit_s}))
 
 
+from services.api.cli import api as api_cmd  # noqa: E402
+
+app.command("api")(api_cmd)
+
+
 def main() -> None:
     app()
 

@@ -1,1 +1,4 @@
-"""crar services: thin processes around crar_common."""
+"""The crar HTTP API: ``/act`` for robots, ``/status`` and ``/checkpoints`` for operators.
+
+``create_app(settings)`` in ``services.api.app``; run with ``crar api`` or ``python -m services.api``.
+"""

@@ -9,7 +9,8 @@ the policy (``NumpyPolicy``) before ``agent.act(..., a_n=...)``.
 
 Observation for a robot that sends a raw scan (``crar_common.env.nav_env`` layout, float32[35]):
     [0:30] lidar_sectors(clip(scan, l_min, l_max), n_alpha, l_max) / l_max
-    [30]   min(1, rho / rho_max)     rho_max: diagonal of the TRAINING scene (eq. 22)
+    [30]   min(1, rho / rho_max)     rho_max: the config's EnvConfig.rho_max, the TRAINING
+                                     hall's diagonal (eq. 22), never the robot's building
     [31]   phi / pi                  goal bearing wrapped to [-pi, pi), + = counter-clockwise
     [32]   clip(v / v_max, 0, 1)     the robot's current velocity
     [33]   clip(omega / omega_max, -1, 1)
@@ -78,15 +79,20 @@ class StepResult:
 
 class _PredictionSlot:
     """The agent's ``policy`` as far as ``CRARAgent.observe`` sees it: it hands back the
-    prediction the batch computed for this robot's stack just before the call."""
+    prediction the batch computed for this robot's stack just before the call, or (a batch of
+    one) runs the predictor on the stack and features observe passes."""
 
-    __slots__ = ("predictor", "value")
+    __slots__ = ("predictor", "value", "compute")
 
     def __init__(self, has_predictor: bool) -> None:
         self.predictor = True if has_predictor else None  # CRARAgent tests `is not None`
         self.value: np.ndarray | None = None
+        self.compute = None  # BatchRiskPredictor for a batch of one
 
     def predict_risk(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
+        if self.compute is not None:
+            pred, self.compute = self.compute, None
+            return pred.batch(scans[None], feats[None])[0]
         value, self.value = self.value, None
         if value is None:
             raise RuntimeError("prediction slot read twice or never filled")
@@ -165,14 +171,20 @@ def build_observations(model: ServedModel, items: list[StepInput]) -> tuple[np.n
     """(obs float32[B, 35] with risk' = 0, clipped scans float32[B, 180]) for a batch."""
     r = model.cfg.env.robot
     n = len(items)
-    scans = np.clip(np.stack([it.scan for it in items]), r.l_min, r.l_max)
+    if n > 1:
+        scans = np.stack([it.scan for it in items])
+        np.maximum(scans, r.l_min, out=scans)
+    else:
+        scans = np.maximum(items[0].scan, r.l_min)[None]
+    np.minimum(scans, r.l_max, out=scans)  # = np.clip(scan, l_min, l_max), without its wrapper cost
     obs = np.zeros((n, OBS_DIM), np.float32)
     obs[:, :30] = lidar_sectors(scans, r.n_alpha, r.l_max).reshape(n, -1) / r.l_max  # eq. (3), (22)
     for i, it in enumerate(items):
-        obs[i, 30] = min(1.0, it.rho / model.rho_max)  # eq. (22)
-        obs[i, 31] = it.phi / math.pi  # eq. (23)
-        obs[i, 32] = min(max(it.v / r.v_max, 0.0), 1.0)  # eq. (24)
-        obs[i, 33] = min(max(it.omega / r.omega_max, -1.0), 1.0)
+        o = obs[i]
+        o[30] = min(1.0, it.rho / model.rho_max)  # eq. (22)
+        o[31] = it.phi / math.pi  # eq. (23)
+        o[32] = min(max(it.v / r.v_max, 0.0), 1.0)  # eq. (24)
+        o[33] = min(max(it.omega / r.omega_max, -1.0), 1.0)
     return obs, scans
 
 
@@ -189,21 +201,22 @@ def step_batch(model: ServedModel, items: list[StepInput], registry: RobotRegist
         if it.prev_scans is not None:  # the robot sent t-2, t-1 itself: they replace the stack
             st.agent._scans.clear()  # noqa: SLF001
             st.agent._scans.extend(np.clip(it.prev_scans, r.l_min, r.l_max))  # noqa: SLF001
-    use_pred = [st.agent.use_predictor for st in states]
-    if any(use_pred):
-        idx = [i for i, u in enumerate(use_pred) if u]
+    idx = [i for i, st in enumerate(states) if st.agent.use_predictor]
+    if len(idx) == 1:
+        states[idx[0]].slot.compute = model.predictor
+    elif idx:
         stacks = np.stack([_next_stack(states[i].agent, scans[i]) for i in idx])
         feats = np.stack([robot_features(obs[i], scans[i], r.l_max) for i in idx])
         pred = model.predictor.batch(stacks, feats)
         for k, i in enumerate(idx):
             states[i].slot.value = pred[k]
     observed = [st.agent.observe(obs[i], scans[i], items[i].phi) for i, st in enumerate(states)]
-    a_n = model.policy(np.stack([o.obs for o in observed]))
+    a_n = model.policy(np.stack([o.obs for o in observed]) if len(observed) > 1 else observed[0].obs[None])
     out = []
     for i, (st, o, it) in enumerate(zip(states, observed, items, strict=True)):
         res = st.agent.act(o, correct=it.correct, a_n=a_n[i])
         out.append(StepResult(it.robot_id, float(res.action[0]), float(res.action[1]),
-                              [float(x) for x in o.predicted], float(o.risk_now), bool(res.corrected),
+                              o.predicted.tolist(), float(o.risk_now), bool(res.corrected),
                               it.correct, model.model_id, model.version))
     return out
 

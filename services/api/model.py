@@ -8,7 +8,9 @@ request is answered entirely by the old or entirely by the new model and none is
 
 Follow mode (the default): the holder looks every ``poll_s`` seconds for newer weights - in the
 Redis weight store when a Redis URL is configured, else the newest valid checkpoint in the
-directory - and swaps them in. ``POST /checkpoints/{id}/activate`` pins one checkpoint (no
+directory - and swaps them in. With Redis and no checkpoint yet (a learner that has published
+weights but not written a checkpoint), the config comes from the settings (CRAR_VARIANT,
+CRAR_SEED, CRAR_SCENE, CRAR_UTD or CRAR_CONFIG_FILE, as the learner reads them). ``POST /checkpoints/{id}/activate`` pins one checkpoint (no
 following) until ``POST /model/follow``.
 """
 
@@ -63,39 +65,65 @@ class NumpyPolicy:
 
 
 class BatchRiskPredictor(FastRiskPredictor):
-    """``FastRiskPredictor`` over a batch: scans float32[B, 3, 180] metres, feats float32[B, 6]
-    -> risk' float32[B, 3] in [0, 1]. B = 1 takes the single-sample path the agent uses."""
+    """``FastRiskPredictor``'s weights over a batch: scans float32[B, 3, 180] metres, feats
+    float32[B, 6] -> risk' float32[B, 3] in [0, 1].
 
-    def _bconv(self, h: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
-        p = self.pad
-        if p:
+    Each convolution is one gather with precomputed indices (padding folded in: circular
+    indices wrap, zero padding reads an appended zero row) and one matmul, instead of
+    concatenate + sliding_window_view per call: about 4x less Python overhead at B = 1.
+    Equal to the torch forward within float32 rounding (tests check 1e-5).
+    """
+
+    def __init__(self, net) -> None:
+        super().__init__(net)
+        length = net.cfg.n_beams
+        self._gathers = []  # (index int[L_out, k], weight [k*C, out] in (tap, channel) order, bias)
+        for w, b in self.convs:
+            c_in = w.shape[0] // self.kernel
+            pos = np.arange(0, length + 2 * self.pad - self.kernel + 1, self.stride)[:, None] \
+                + np.arange(self.kernel)[None, :] - self.pad
             if self.circular:
-                h = np.concatenate([h[:, -p:], h, h[:, :p]], axis=1)
+                idx = pos % length
             else:
-                z = np.zeros((h.shape[0], p, h.shape[2]), np.float32)
-                h = np.concatenate([z, h, z], axis=1)
-        win = np.lib.stride_tricks.sliding_window_view(h, self.kernel, axis=1)[:, :: self.stride]
-        out = win.reshape(win.shape[0], win.shape[1], -1) @ w  # [B, L_out, C*k] @ [C*k, C_out]
-        out += b
-        return np.maximum(out, 0.0, out=out)
+                idx = np.where((pos < 0) | (pos >= length), length, pos)
+            w_tc = w.reshape(c_in, self.kernel, -1).transpose(1, 0, 2).reshape(self.kernel * c_in, -1)
+            self._gathers.append((idx, np.ascontiguousarray(w_tc), b))
+            length = idx.shape[0]
 
     def batch(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
-        if len(scans) == 1:
-            return self(scans[0], feats[0])[None]
-        h = np.clip(np.asarray(scans, np.float32) * self.inv_l_max, 0.0, 1.0).transpose(0, 2, 1)
-        for w, b in self.convs:
-            h = self._bconv(h, w, b)
-        h = h / (1.0 + np.exp(-(h @ self.gate_w + self.gate_b)))
-        n, length, c = h.shape
+        h = np.asarray(scans, np.float32) * self.inv_l_max
+        np.maximum(h, 0.0, out=h)  # clip(h, 0, 1) without np.clip's wrapper cost
+        np.minimum(h, 1.0, out=h)
+        h = h.transpose(0, 2, 1)  # [B, L, C]
+        n = h.shape[0]
+        for idx, w, b in self._gathers:
+            if not self.circular:
+                h = np.concatenate([h, np.zeros((n, 1, h.shape[2]), np.float32)], axis=1)
+            win = h[:, idx]  # [B, L_out, k, C]
+            h = win.reshape(n, idx.shape[0], -1) @ w
+            h += b
+            np.maximum(h, 0.0, out=h)
+        g = h @ self.gate_w
+        g += self.gate_b
+        h = h / (1.0 + np.exp(-g))  # ScanAttention: h * sigmoid(gate(h))
+        length, c = h.shape[1], h.shape[2]
         lp = length // self.pool
         h = h[:, : lp * self.pool].reshape(n, lp, self.pool, c).max(axis=2)
-        s = h.reshape(n, -1) @ self.scan_w + self.scan_b
+        s = h.reshape(n, -1) @ self.scan_w
+        s += self.scan_b
+        np.maximum(s, 0.0, out=s)
         r = np.asarray(feats, np.float32)
         for w, b in self.robot:
-            r = np.maximum(r @ w + b, 0.0)
-        z = np.concatenate([np.maximum(s, 0.0), r], axis=1) @ self.fuse_w + self.fuse_b
-        out = np.maximum(z, 0.0) @ self.head_w + self.head_b
-        return np.clip(out, 0.0, 1.0).astype(np.float32, copy=False)
+            r = r @ w
+            r += b
+            np.maximum(r, 0.0, out=r)
+        z = np.concatenate([s, r], axis=1) @ self.fuse_w
+        z += self.fuse_b
+        np.maximum(z, 0.0, out=z)
+        out = z @ self.head_w
+        out += self.head_b
+        np.maximum(out, 0.0, out=out)
+        return np.minimum(out, 1.0, out=out)
 
 
 # ---------------------------------------------------------------------------- the model
@@ -110,7 +138,7 @@ class ServedModel:
     source: str  # "checkpoint" | "redis"
     model_id: str  # "ckpt-000040" or "redis:v17"
     checkpoint: str | None  # checkpoint name when source == "checkpoint"
-    rho_max: float  # metres, eq. (22): diagonal of the training scene
+    rho_max: float  # metres, eq. (22): the training hall's diagonal (EnvConfig.rho_max)
     sigma_stage: int
     meta: dict[str, Any] = field(default_factory=dict, repr=False)  # small counters for /status
     loaded_at: float = field(default_factory=time.time)
@@ -136,15 +164,23 @@ def _check_config(cfg: CRARConfig, where: str) -> None:
 
 def _build(cfg: CRARConfig, tensors: dict[str, torch.Tensor]) -> tuple[NumpyPolicy, BatchRiskPredictor | None]:
     pol = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
-    pol.load_state_dict(tensors)
+    try:
+        pol.load_state_dict(tensors)
+    except (KeyError, RuntimeError) as e:  # names or shapes that do not fit the config
+        raise ValueError(f"weights do not fit the config: {e}") from e
     pred = BatchRiskPredictor(pol.predictor) if pol.predictor is not None else None
     return NumpyPolicy(pol.net), pred
 
 
 def training_rho_max(cfg: CRARConfig, override: float | None = None) -> float:
-    """rho_max of eq. (22) the policy was trained with: the training scene's diagonal (metres)."""
+    """rho_max of eq. (22) the policy was trained with (metres): the config's ``env.rho_max``
+    (the training hall's diagonal, 72.1 m), else - a config that leaves it <= 0 - the training
+    scene's diagonal, as ``NavEnv`` does."""
     if override is not None:
         return float(override)
+    fixed = float(getattr(cfg.env, "rho_max", 0.0) or 0.0)
+    if fixed > 0:
+        return fixed
     try:
         return float(load_scene(cfg.train.scene).diagonal)
     except (ValueError, OSError) as e:
@@ -176,14 +212,18 @@ def load_checkpoint_model(path: Path, rho_max: float | None = None) -> ServedMod
                        meta={k: meta[k] for k in ("episode", "updates", "env_steps") if k in meta})
 
 
-def model_from_blob(base: ServedModel, blob: WeightsBlob) -> ServedModel:
-    """Weights from the Redis weight store (same config hash as ``base``: the store checked it)."""
-    policy, predictor = _build(base.cfg, blob.tensors)
+def model_from_blob(cfg: CRARConfig, blob: WeightsBlob, rho_max: float,
+                    previous: ServedModel | None = None) -> ServedModel:
+    """Weights from the Redis weight store (made under ``cfg``: the store checked the hash).
+    Trust and stage come with the blob, else from the model served before."""
+    policy, predictor = _build(cfg, blob.tensors)
     m = blob.meta or {}
-    return ServedModel(cfg=base.cfg, config_hash=base.config_hash, policy=policy, predictor=predictor,
-                       trusted=_trusted(m.get("trusted"), base.trusted), version=int(blob.version),
+    trusted0 = previous.trusted if previous is not None else (False, False, False)
+    stage0 = previous.sigma_stage if previous is not None else 0
+    return ServedModel(cfg=cfg, config_hash=cfg.hash, policy=policy, predictor=predictor,
+                       trusted=_trusted(m.get("trusted"), trusted0), version=int(blob.version),
                        source="redis", model_id=f"redis:v{int(blob.version)}", checkpoint=None,
-                       rho_max=base.rho_max, sigma_stage=int(m.get("sigma_stage", base.sigma_stage)),
+                       rho_max=rho_max, sigma_stage=int(m.get("sigma_stage", stage0)),
                        meta={"updates": m["updates"]} if "updates" in m else {})
 
 
@@ -207,7 +247,8 @@ class ModelHolder:
 
     def __init__(self, settings, redis_client=None, on_swap=None) -> None:
         self.settings = settings
-        self.root = Path(settings.checkpoint)
+        root = Path(settings.checkpoint)
+        self.root = root.parent if root.name == "weights.safetensors" else root
         self.directory = checkpoints_dir(self.root)
         self.current: ServedModel | None = None
         self.pinned: str | None = None  # checkpoint name when pinned
@@ -221,6 +262,7 @@ class ModelHolder:
         self._on_swap = on_swap
         self._store = None
         self._bad: set[tuple[str, int]] = set()
+        self._settings_cfg: CRARConfig | None = None
 
     # ----- start
     async def start(self) -> None:
@@ -236,8 +278,8 @@ class ModelHolder:
             else:
                 self.follow = False
             return
-        if not self.directory.exists():
-            raise ValueError(f"CRAR_CHECKPOINT {self.root} does not exist")
+        if not self.directory.exists():  # e.g. the learner has not written its first checkpoint
+            log.warning("CRAR_CHECKPOINT %s does not exist (yet): waiting for a checkpoint", self.root)
         try:
             await self.poll()
         except Exception as e:  # the follow loop retries
@@ -271,14 +313,24 @@ class ModelHolder:
         return self.current
 
     # ----- follow
+    def _config(self) -> CRARConfig:
+        """The config weights are expected under: the served model's, else (nothing loaded yet)
+        the one the settings name, exactly as the learner builds it."""
+        if self.current is not None:
+            return self.current.cfg
+        if self._settings_cfg is None:
+            self._settings_cfg = self.settings.algorithm_config()
+        return self._settings_cfg
+
     def _weight_store(self):
-        if self.redis is None or self.current is None:
+        if self.redis is None:
             return None
         from crar_common.transport.keys import Keys
         from crar_common.transport.weights import RedisWeightStore
 
-        if self._store is None or self._store.config_hash != self.current.config_hash:
-            self._store = RedisWeightStore(self.redis, Keys(self.settings.run_id), self.current.config_hash)
+        chash = self._config().hash
+        if self._store is None or self._store.config_hash != chash:
+            self._store = RedisWeightStore(self.redis, Keys(self.settings.run_id), chash)
             self.redis_seen = 0
         return self._store
 
@@ -315,6 +367,15 @@ class ModelHolder:
                 log.warning("skipping checkpoint: %s", e)
         return None
 
+    def _any_checkpoint(self) -> ServedModel | None:
+        """A run dir with only ``best`` (no ``ckpt-*``): what resolve_checkpoint picks."""
+        if ckpt.list_checkpoints(self.directory):
+            return None  # the ckpt-* path above decides (and remembers corrupt ones)
+        try:
+            return load_checkpoint_model(ckpt.resolve_checkpoint(self.root), self.settings.rho_max)
+        except ValueError:
+            return None
+
     async def poll(self) -> bool:
         """One look for newer weights; True when a new model was swapped in."""
         if not self.follow or self.pinned is not None:
@@ -324,16 +385,20 @@ class ModelHolder:
                 return False
             model = None
             if self.current is None:  # nothing yet: the newest checkpoint gives the config
-                model = await asyncio.to_thread(self._newer_checkpoint)
+                model = await asyncio.to_thread(self._newer_checkpoint) or \
+                    await asyncio.to_thread(self._any_checkpoint)
                 if model is not None:
                     self._swap(model)
                 model = None
             store = self._weight_store()
-            if store is not None:
+            if store is not None:  # Redis: its weights are the newest (no checkpoint needed)
                 blob = await asyncio.to_thread(self._fetch_redis, store)
-                if blob is not None and self.current is not None:
-                    model = await asyncio.to_thread(model_from_blob, self.current, blob)
-            elif self.current is not None and self.redis is None:
+                if blob is not None:
+                    cfg = self._config()
+                    rho = self.current.rho_max if self.current is not None else \
+                        training_rho_max(cfg, self.settings.rho_max)
+                    model = await asyncio.to_thread(model_from_blob, cfg, blob, rho, self.current)
+            elif self.current is not None:
                 model = await asyncio.to_thread(self._newer_checkpoint)
             if model is not None and not self.pinned:
                 self._swap(model)

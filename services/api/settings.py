@@ -5,6 +5,7 @@ Built in ``main()`` (``services.api.cli``) or by the caller of ``create_app``, n
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from urllib.parse import urlparse
@@ -36,9 +37,16 @@ class APISettings(BaseSettings):
     max_batch: int = Field(256, ge=1, le=256, description="robots per /act/batch call")
     correct_default: bool = Field(False, description="CRAR_CORRECT_DEFAULT: deploy-time Risk "
                                                      "Correction when a request does not say")
-    rho_max: float | None = Field(None, gt=0, description="metres; default: the training scene's "
-                                                          "diagonal (eq. 22)")
+    rho_max: float | None = Field(None, gt=0, description="metres; default: the checkpoint config's "
+                                                          "env.rho_max (training hall diagonal, eq. 22)")
     redis_timeout_s: float = Field(0.5, gt=0, le=30, description="per Redis call")
+    # the run's algorithm config, as the learner and actors read it (services/settings.py): used
+    # only to accept Redis weights before any checkpoint exists
+    variant: str = "crar"
+    seed: int = 0
+    scene: str = "train"
+    utd: float = Field(0.5, gt=0)
+    config_file: Path | None = None
     log_level: str = "INFO"
 
     @field_validator("redis_url")
@@ -60,11 +68,27 @@ class APISettings(BaseSettings):
     @field_validator("api_token")
     @classmethod
     def _token(cls, v: SecretStr | None) -> SecretStr | None:
-        if v is None or v.get_secret_value() == "":
+        if v is None or v.get_secret_value().strip() == "":
             return None
-        if len(v.get_secret_value()) < 16:
-            raise ValueError("CRAR_API_TOKEN must be at least 16 characters (e.g. `openssl rand -hex 32`)")
         return v
+
+    @field_validator("variant")
+    @classmethod
+    def _variant(cls, v: str) -> str:
+        from crar_common.run_config import VARIANTS  # lazily: keeps NumPy unloaded until main()
+
+        if v not in VARIANTS:
+            raise ValueError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
+        return v
+
+    def algorithm_config(self):
+        """The CRARConfig, built exactly as ``services.settings.CommonSettings.algorithm_config``
+        builds it for the learner (same hash)."""
+        from crar_common.run_config import CRARConfig, make_config
+
+        if self.config_file is not None:
+            return CRARConfig.from_dict(json.loads(self.config_file.read_text()))
+        return make_config(self.variant, seed=self.seed, scene=self.scene, utd=self.utd)
 
     @property
     def token(self) -> str | None:

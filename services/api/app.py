@@ -1,0 +1,148 @@
+"""App factory: ``create_app(settings)``. The model is loaded in the lifespan, not at import."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import logging
+import math
+import time
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from crar_common.transport.keys import Keys
+from services.api.acting import Batcher, RobotRegistry
+from services.api.deps import AppState
+from services.api.model import ModelHolder
+from services.api.routes import router
+from services.api.schemas import ActRequest, BatchRequest
+from services.api.settings import APISettings
+from services.api.status import make_redis_client
+from services.api.telemetry import APIMiddleware, Telemetry
+
+log = logging.getLogger("crar.api")
+
+DESCRIPTION = """Serves a trained CRAR policy to robots (`/act`, `/act/batch`) and shows the
+training cluster (`/status`, `/checkpoints`). Units: metres, radians (CCW positive), m/s, rad/s.
+When the server sets `CRAR_API_TOKEN`, `/act`, weight downloads and every POST need
+`Authorization: Bearer <token>`. See docs/API.md."""
+
+
+def _safe(value):
+    """JSON-safe echo of a rejected input: scalars only (NaN / inf as text), containers elided."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, str):
+        return value[:200]
+    if value is None or isinstance(value, bool | int | float):
+        return value
+    return f"<{type(value).__name__}>"
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 with loc / msg / type for each problem (the rejected input echoed only when it is a
+    scalar: a NaN would not even encode as JSON)."""
+    detail = []
+    for err in exc.errors():
+        d = {"type": err.get("type"), "loc": list(err.get("loc", ())), "msg": err.get("msg")}
+        if "input" in err:
+            d["input"] = _safe(err["input"])
+        detail.append(d)
+    return JSONResponse(status_code=422, content={"detail": detail})
+
+
+async def _background(state: AppState) -> None:
+    """Every poll_s: drop expired robots, ping Redis, look for newer weights."""
+    s = state.settings
+    last_err = None
+    while True:
+        await asyncio.sleep(s.poll_s)
+        state.registry.sweep(time.monotonic())
+        state.telemetry.robots.set(len(state.registry))
+        if state.redis is not None:
+            try:
+                await asyncio.to_thread(state.redis.ping)
+                state.redis_result(True)
+            except Exception as e:  # redis.RedisError, OSError
+                state.redis_result(False, f"{type(e).__name__}: {e}")
+                continue  # keep serving the model we have
+        try:
+            await state.holder.poll()
+            last_err = None
+        except Exception as e:
+            msg = f"{type(e).__name__}: {e}"
+            if msg != last_err:  # once per distinct problem, not every poll
+                log.warning("looking for newer weights failed: %s", msg)
+            last_err = msg
+
+
+def _openapi(app: FastAPI) -> dict:
+    """FastAPI's schema plus the request bodies of the raw-Request /act routes."""
+    if app.openapi_schema is None:
+        from fastapi.openapi.utils import get_openapi
+        from pydantic.json_schema import models_json_schema
+
+        schema = get_openapi(title=app.title, version=app.version, description=app.description,
+                             routes=app.routes)
+        _, defs = models_json_schema([(ActRequest, "validation"), (BatchRequest, "validation")],
+                                     ref_template="#/components/schemas/{model}")
+        schema.setdefault("components", {}).setdefault("schemas", {}).update(defs.get("$defs", {}))
+        app.openapi_schema = schema
+    return app.openapi_schema
+
+
+def create_app(settings: APISettings) -> FastAPI:
+    telemetry = Telemetry()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        redis_client = make_redis_client(settings.redis_url, settings.redis_timeout_s) if settings.redis_url else None
+
+        def on_swap(model):
+            telemetry.on_swap(model)
+            if holder.swaps:
+                telemetry.model_swaps.inc()
+
+        holder = ModelHolder(settings, redis_client, on_swap=on_swap)
+        registry = RobotRegistry(settings.robot_ttl_s, settings.max_robots)
+        state = AppState(settings=settings, holder=holder, registry=registry,
+                         batcher=Batcher(holder, registry, telemetry.on_batch), telemetry=telemetry,
+                         redis=redis_client, keys=Keys(settings.run_id))
+        app.state.crar = state
+        token = settings.token
+        if token is not None and (len(token) < 16 or token in ("change-me", "changeme")):
+            log.warning("CRAR_API_TOKEN is short or a placeholder: use e.g. `openssl rand -hex 32`")
+        if redis_client is not None:
+            try:
+                await asyncio.to_thread(redis_client.ping)
+                state.redis_result(True)
+            except Exception as e:
+                state.redis_result(False, f"{type(e).__name__}: {e}")
+                log.warning("Redis at %s not reachable (%s): serving files until it is", settings.redis_url, e)
+        await holder.start()
+        # everything loaded so far (torch, numpy, the model) lives as long as the process: keep
+        # it out of the cyclic GC so a full collection does not walk it in the middle of /act
+        gc.collect()
+        gc.freeze()
+        task = asyncio.create_task(_background(state))
+        try:
+            yield
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            if redis_client is not None:
+                redis_client.close()
+
+    app = FastAPI(title="crar API", version="1", description=DESCRIPTION, lifespan=lifespan)
+    app.include_router(router)
+    # the router tries routes in order: ours (/act first) before /docs, /redoc, /openapi.json
+    app.router.routes.sort(key=lambda r: getattr(r, "include_in_schema", True) is False)
+    app.openapi = lambda: _openapi(app)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_middleware(APIMiddleware, telemetry=telemetry, max_body=settings.max_body_bytes)
+    return app

@@ -1,0 +1,68 @@
+"""``crar api``: serve the API with uvicorn. Register with ``app.command("api")(api)``."""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+log = logging.getLogger("crar.api")
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def api(
+    host: Annotated[str, typer.Option(help="bind address; keep loopback unless behind a TLS proxy")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(min=1, max=65535)] = 8000,
+    checkpoint: Annotated[Path | None, typer.Option(
+        help="env CRAR_CHECKPOINT: a checkpoint dir (pinned), or a run / checkpoints dir (newest, followed)")] = None,
+    redis_url: Annotated[str | None, typer.Option(help="env CRAR_REDIS_URL: status and live weights")] = None,
+    run_id: Annotated[str | None, typer.Option(help="env CRAR_RUN_ID: namespaces every Redis key")] = None,
+) -> None:
+    """Serve /act, /status and /checkpoints over HTTP (OpenAPI docs at /docs)."""
+    raise typer.Exit(main(host=host, port=port, checkpoint=checkpoint, redis_url=redis_url, run_id=run_id))
+
+
+def limit_math_threads() -> None:
+    """One BLAS / OpenMP thread. /act multiplies small matrices on the event loop thread; a
+    multi-threaded OpenBLAS spins its helpers on every call and, on a busy 2-core machine,
+    turned a 60 us matmul into 2-4 ms. Must run before NumPy is imported; env values set by
+    the user win."""
+    import os
+    import sys
+
+    if "numpy" in sys.modules:
+        log.warning("NumPy already imported: BLAS may use several threads (set OPENBLAS_NUM_THREADS=1)")
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
+def main(host: str = "127.0.0.1", port: int = 8000, **flags) -> int:
+    limit_math_threads()
+    from services.api.settings import build_settings
+
+    settings = build_settings(**flags)
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if settings.token is None and not _loopback(host):
+        log.warning("listening on %s without CRAR_API_TOKEN: anyone who reaches the port can drive "
+                    "robots and swap the model; set a token and put a TLS proxy in front", host)
+    import torch
+    import uvicorn
+
+    from services.api.app import create_app
+
+    torch.set_num_threads(1)  # torch only loads weights here; keep its pool from competing
+
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=settings.log_level.lower(),
+                access_log=False, server_header=False, timeout_keep_alive=15)
+    return 0

@@ -1,0 +1,183 @@
+"""Request and response bodies. Requests forbid unknown fields; numbers must be finite; a
+violation is a 422 whose ``detail`` says where (``loc``) and what (``msg``).
+
+Units: metres, radians (counter-clockwise positive, relative to the robot's heading), m/s,
+rad/s. A scan is 180 ranges, beam k at +2k degrees counter-clockwise from the heading, beam 0
+straight ahead; values outside [l_min, l_max] are clipped to it (send l_max, or more, for "no
+return"; 0 reads as l_min, i.e. an obstacle at the sensor).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+N_BEAMS = 180
+MAX_BATCH = 256
+COORD = 1e9  # metres: bound on world coordinates (differences stay finite in float64)
+
+Range = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Scan = Annotated[list[Range], Field(min_length=N_BEAMS, max_length=N_BEAMS,
+                                    description="180 ranges in metres, beam k at +2k deg CCW")]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Coord = Annotated[float, Field(ge=-COORD, le=COORD, allow_inf_nan=False)]
+RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.:-]{1,64}$", examples=["robot-1"],
+                               description="1-64 characters of [A-Za-z0-9_.:-]")]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Goal(_Strict):
+    """Either ``distance`` + ``angle`` (robot frame), or ``x`` + ``y`` (world frame, with
+    ``pose`` in the request)."""
+
+    distance: Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="m")] | None = None
+    angle: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False,
+                                    description="rad, + = CCW; wrapped to [-pi, pi)")] | None = None
+    x: Coord | None = None
+    y: Coord | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> Goal:
+        polar = (self.distance is not None, self.angle is not None)
+        world = (self.x is not None, self.y is not None)
+        if any(polar) and any(world):
+            raise ValueError("give the goal as distance + angle or as x + y, not both")
+        if any(polar) and not all(polar):
+            raise ValueError("a polar goal needs both distance (m) and angle (rad)")
+        if any(world) and not all(world):
+            raise ValueError("a world goal needs both x and y (m)")
+        if not any(polar) and not any(world):
+            raise ValueError("give the goal as distance + angle or as x + y")
+        return self
+
+
+class Pose(_Strict):
+    x: Coord
+    y: Coord
+    yaw: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")]
+
+
+class Velocity(_Strict):
+    v: Annotated[Finite, Field(description="m/s, the robot's current linear velocity")]
+    omega: Annotated[Finite, Field(description="rad/s, current angular velocity, + = CCW")]
+
+
+class ActRequest(_Strict):
+    robot_id: RobotId
+    scan: Scan | None = Field(None, description="the scan at t; the service keeps t-2, t-1")
+    scans: Annotated[list[Scan], Field(min_length=3, max_length=3)] | None = Field(
+        None, description="t-2, t-1, t explicitly (instead of scan)")
+    goal: Goal
+    pose: Pose | None = Field(None, description="needed when the goal is given as x, y")
+    velocity: Velocity
+    correct: bool | None = Field(None, description="deploy-time Risk Correction; default: the "
+                                                   "server's CRAR_CORRECT_DEFAULT (off)")
+    reset: bool = Field(False, description="start of a new episode: forget the stored scans")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ActRequest:
+        if (self.scan is None) == (self.scans is None):
+            raise ValueError("give exactly one of scan (180 ranges at t) or scans (3 x 180: t-2, t-1, t)")
+        if self.goal.x is not None and self.pose is None:
+            raise ValueError("a goal given as x, y needs the robot's pose {x, y, yaw}")
+        return self
+
+
+class BatchRequest(_Strict):
+    robots: Annotated[list[ActRequest], Field(min_length=1, max_length=MAX_BATCH)]
+
+    @model_validator(mode="after")
+    def _distinct(self) -> BatchRequest:
+        seen: set[str] = set()
+        for r in self.robots:
+            if r.robot_id in seen:
+                raise ValueError(f"robot_id {r.robot_id!r} appears twice: one step per robot per batch")
+            seen.add(r.robot_id)
+        return self
+
+
+class ActResponse(BaseModel):
+    robot_id: str
+    v: float = Field(description="m/s, command to execute")
+    omega: float = Field(description="rad/s, command to execute, + = CCW")
+    predicted_risk: list[float] = Field(description="risk' in [0, 1] at t+1, t+2, t+3 (zeros "
+                                                    "for a model without a predictor)")
+    risk_now: float = Field(description="normalised real risk of this scan, [0, 1]")
+    corrected: bool = Field(description="the Risk Correction replaced the policy's action")
+    correction_requested: bool
+    model_id: str
+    model_version: int
+
+
+class BatchResponse(BaseModel):
+    results: list[ActResponse]
+
+
+class ModelInfo(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    model_id: str
+    version: int
+    source: str
+    checkpoint: str | None
+    config_hash: str
+    variant: str
+    sigma_stage: int
+    trusted: list[bool]
+    rho_max: float
+    loaded_at: float
+
+
+class CheckpointSummary(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    id: str
+    source: str = Field(description="directory | redis (listed by the learner only)")
+    episode: int | None = None
+    updates: int | None = None
+    weights_version: int | None = None
+    sigma_stage: int | None = None
+    written_at: float | None = None
+    config_hash: str | None = None
+    compatible: bool | None = Field(None, description="same config as the served model")
+    active: bool = False
+
+
+class CheckpointList(BaseModel):
+    directory: str
+    active: str | None
+    pinned: bool
+    checkpoints: list[CheckpointSummary]
+
+
+class HealthResponse(BaseModel):
+    status: str
+
+
+class ReadyResponse(BaseModel):
+    ready: bool
+    model_id: str | None = None
+    model_version: int | None = None
+
+
+class RedisState(BaseModel):
+    configured: bool
+    reachable: bool | None = None
+    error: str | None = None
+    run_id: str
+
+
+class StatusResponse(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    time: float
+    model: dict[str, Any] | None
+    follow: bool
+    pinned: str | None
+    redis: RedisState
+    learner: dict[str, Any] | None = Field(description="the learner's last status (Redis), or null")
+    actors: list[dict[str, Any]]
+    actors_alive: int
+    success_rate: float | None = Field(description="mean recent success rate of live actors")
+    robots: dict[str, Any]
