@@ -13,9 +13,25 @@ from urllib.parse import urlparse
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from crar_common.run_config import VARIANTS, CRARConfig, make_config
-
 log = logging.getLogger("crar")
+
+
+def check_variant(v: str) -> str:
+    """A known method variant, else ValueError naming the choices (imports lazily)."""
+    from crar_common.run_config import VARIANTS
+
+    if v not in VARIANTS:
+        raise ValueError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
+    return v
+
+
+def algorithm_config(config_file: Path | None, variant: str, seed: int, scene: str, utd: float):
+    """The CRARConfig every service builds the same way (so actor, learner and API agree on the hash)."""
+    from crar_common.run_config import CRARConfig, make_config
+
+    if config_file is not None:
+        return CRARConfig.from_dict(json.loads(Path(config_file).read_text()))
+    return make_config(variant, seed=seed, scene=scene, utd=utd)
 
 
 class CommonSettings(BaseSettings):
@@ -42,14 +58,10 @@ class CommonSettings(BaseSettings):
     @field_validator("variant")
     @classmethod
     def _variant(cls, v: str) -> str:
-        if v not in VARIANTS:
-            raise ValueError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
-        return v
+        return check_variant(v)
 
-    def algorithm_config(self) -> CRARConfig:
-        if self.config_file is not None:
-            return CRARConfig.from_dict(json.loads(self.config_file.read_text()))
-        return make_config(self.variant, seed=self.seed, scene=self.scene, utd=self.utd)
+    def algorithm_config(self):
+        return algorithm_config(self.config_file, self.variant, self.seed, self.scene, self.utd)
 
 
 def build_settings(cls, flags: dict):

@@ -5,7 +5,6 @@ Built in ``main()`` (``services.api.cli``) or by the caller of ``create_app``, n
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from urllib.parse import urlparse
@@ -75,20 +74,15 @@ class APISettings(BaseSettings):
     @field_validator("variant")
     @classmethod
     def _variant(cls, v: str) -> str:
-        from crar_common.run_config import VARIANTS  # lazily: keeps NumPy unloaded until main()
+        from services.settings import check_variant
 
-        if v not in VARIANTS:
-            raise ValueError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
-        return v
+        return check_variant(v)
 
     def algorithm_config(self):
-        """The CRARConfig, built exactly as ``services.settings.CommonSettings.algorithm_config``
-        builds it for the learner (same hash)."""
-        from crar_common.run_config import CRARConfig, make_config
+        """The CRARConfig, built exactly as the learner builds it (same hash)."""
+        from services.settings import algorithm_config
 
-        if self.config_file is not None:
-            return CRARConfig.from_dict(json.loads(self.config_file.read_text()))
-        return make_config(self.variant, seed=self.seed, scene=self.scene, utd=self.utd)
+        return algorithm_config(self.config_file, self.variant, self.seed, self.scene, self.utd)
 
     @property
     def token(self) -> str | None:
