@@ -46,6 +46,7 @@ def summary(url: str, run_id: str) -> dict:
     produced = sum(int(v) for v in c.hgetall(k.produced).values())
     return {"updates": st.get("updates", 0), "received": st.get("received", 0), "produced": produced,
             "weights_version": st.get("weights_version", 0), "sigma_stage": st.get("sigma_stage", 0),
+            "policy_lag": st.get("policy_lag", 0.0), "updates_per_s": st.get("updates_per_s", 0.0),
             "env_steps": sum(a.get("env_steps", 0) for a in actors.values()),
             "episodes": sum(a.get("episodes", 0) for a in actors.values())}
 
