@@ -1,4 +1,4 @@
-"""Benchmark: one TD3 update + one predictor update at batch 512, and single-sample predict().
+"""Benchmark: one TD3 update at batch 512 + one predictor update at its batch (256), and single-sample predict().
 
 Run: ``python bench/bench_learner.py [--threads 2] [--iters 40] [--rounds 5]``. Prints medians
 and the 10-90 percentile spread in ms. The reference matmul row calibrates the machine: on a
@@ -87,8 +87,10 @@ def main() -> None:
     policy = InferencePolicy(cfg, pcfg)
     policy.load_state_dict({**td3.policy_state(), **pred.net_state()})
 
+    pn = pcfg.batch_size  # the learner feeds the predictor the first pn rows of the TD3 sample
+
     def predictor_update() -> None:
-        pred.update(batch.scans, batch.feats, batch.risk_labels, batch.risk_masks)
+        pred.update(batch.scans[:pn], batch.feats[:pn], batch.risk_labels[:pn], batch.risk_masks[:pn])
 
     scans1, feats1, obs1 = batch.scans[0].numpy(), batch.feats[0].numpy(), batch.obs[0].numpy()
     s1, f1 = batch.scans[:1], batch.feats[:1]

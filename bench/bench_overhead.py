@@ -5,7 +5,7 @@
   RMC  risk measurement + correction: score grid eq. (8)-(10), DP path + a* eq. (11)-(19)
   AE   action execution: policy forward + one env step (the simulator's share of a cycle)
   DT   one TD3 update at batch 512 (twin critics, delayed actor)
-  PNT  one predictor update at batch 512
+  PNT  one predictor update at its batch (PredictorConfig.batch_size, 256)
 
     python bench/bench_overhead.py --steps 2000
 
@@ -102,12 +102,13 @@ def main() -> None:
                    "feats": rng.random((n, 6), np.float32), "risk_labels": rng.random((n, 3), np.float32),
                    "risk_masks": np.ones((n, 3), bool)})
     batch = buf.sample(cfg.td3.batch_size, rng)
+    n = cfg.predictor.batch_size
+    pb = (batch.scans[:n], batch.feats[:n], batch.risk_labels[:n], batch.risk_masks[:n])
     for _ in range(5):
         learner.td3.update(batch)
-        learner.pred.update(batch.scans, batch.feats, batch.risk_labels, batch.risk_masks)
+        learner.pred.update(*pb)
     med["DT"] = timed(lambda: learner.td3.update(batch), args.updates)
-    med["PNT"] = timed(lambda: learner.pred.update(batch.scans, batch.feats, batch.risk_labels, batch.risk_masks),
-                       args.updates)
+    med["PNT"] = timed(lambda: learner.pred.update(*pb), args.updates)
     total = sum(med.values())
     print(f"CPU: {os.cpu_count()} cores, torch threads {args.threads}; medians over {args.steps} steps / "
           f"{args.updates} updates")

@@ -36,8 +36,9 @@ class CRARLearner:
 
     def update(self, batch: TransitionBatch, heldout: ReplayBuffer | None = None) -> dict[str, float]:
         m = self.td3.update(batch)
-        if self.pred is not None:
-            m.update(self.pred.update(batch.scans, batch.feats, batch.risk_labels, batch.risk_masks))
+        if self.pred is not None:  # eq. (4) on the first predictor.batch_size rows of the same sample
+            n = self.cfg.predictor.batch_size
+            m.update(self.pred.update(batch.scans[:n], batch.feats[:n], batch.risk_labels[:n], batch.risk_masks[:n]))
         self.updates += 1
         if (self.pred is not None and heldout is not None and len(heldout)
                 and self.updates % self.cfg.predictor.eval_every == 0):
