@@ -85,7 +85,8 @@ def run_cluster(n_actors: int, redis_url: str | None, run_id: str | None, varian
         threading.Thread(target=_pump, args=(p, name), daemon=True).start()
         procs.append((name, p))
 
-    spawn("learner", ["services.learner"], {})
+    # one torch thread: with the actors on the same cores, two threads oversubscribe and stall
+    spawn("learner", ["services.learner"], {"CRAR_TORCH_THREADS": env.get("CRAR_TORCH_THREADS", "1")})
     for i in range(n_actors):
         spawn(f"actor{i}", ["services.actor"], {"CRAR_ACTOR_ID": str(i)})
     stop = threading.Event()

@@ -114,16 +114,17 @@ def test_redis_outage_loses_nothing(cluster, redis_server):
     c = cluster
     c.start("learner", "services.learner", CRAR_PUBLISH_EVERY=10)
     for i in (0, 1):
-        c.start(f"actor{i}", "services.actor", CRAR_ACTOR_ID=i, CRAR_MAX_STEPS=1500, CRAR_MAX_AHEAD=100000)
+        # enough steps that neither actor can finish inside the outage (< 1,900 steps/s each)
+        c.start(f"actor{i}", "services.actor", CRAR_ACTOR_ID=i, CRAR_MAX_STEPS=20000, CRAR_MAX_AHEAD=10**6)
     c.wait(lambda: c.status().get("received", 0) > 200, 90, "transitions flowing")
     redis_server.stop()
     time.sleep(10)
     assert all(p.poll() is None for p in c.procs.values()), "a process died while Redis was away"
     redis_server.start()
     for i in (0, 1):
-        assert c.procs[f"actor{i}"].wait(timeout=120) == 0, c.log(f"actor{i}")
+        assert c.procs[f"actor{i}"].wait(timeout=240) == 0, c.log(f"actor{i}")
     produced = sum(json.loads(c.log(f"actor{i}").strip().splitlines()[-1])["produced"] for i in (0, 1))
-    assert produced == 3000
+    assert produced == 40000
     assert any("replay send failed" in c.log(f"actor{i}") for i in (0, 1))  # the outage was felt and buffered
     c.wait(lambda: c.status().get("received") == produced, 60, "the learner to receive every transition")
     assert c.procs["learner"].poll() is None

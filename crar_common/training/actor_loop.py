@@ -103,7 +103,8 @@ class ActorWorker:
             if not p or p.get("replay_size", 0) < self.cfg.train.learning_starts:
                 break
             consumed = p.get("updates", 0) / self.cfg.train.utd
-            if p.get("received", 0) - consumed <= self.max_ahead:
+            sent = max(p.get("produced_total", 0), p.get("received", 0))
+            if sent - consumed <= self.max_ahead:
                 break
             self._heartbeat()
             stop.wait(0.05)

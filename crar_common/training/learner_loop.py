@@ -143,13 +143,14 @@ class LearnerService:
                 "bad_messages": getattr(self.source, "bad", 0), "offset": self.source.offset,
                 "env_steps": self.received}
 
-    def _report(self) -> None:
+    def _report(self, force: bool = False) -> None:
         now, u0, r0 = time.monotonic(), *self._rate_mark[1:]
         dt = now - self._rate_mark[0]
-        if dt < 1.0:
+        if dt < 1.0 and not force:
             return
-        self.rates = {"updates_per_s": (self.updates - u0) / dt, "transitions_per_s": (self.received - r0) / dt}
-        self._rate_mark = (now, self.updates, self.received)
+        if dt >= 1.0:
+            self.rates = {"updates_per_s": (self.updates - u0) / dt, "transitions_per_s": (self.received - r0) / dt}
+            self._rate_mark = (now, self.updates, self.received)
         st = self.status()
         if self._tb is not None:
             for k in ("replay_size", "sigma_stage", "updates_per_s", "transitions_per_s", "policy_lag"):
@@ -213,11 +214,16 @@ class LearnerService:
                         self.save_checkpoint()
                 self._report()
         finally:
+            try:  # take in what the actors flushed on their way out, so it is counted
+                for _ in range(50):
+                    if self._poll(block_ms=50) == 0:
+                        break
+            except errors as e:
+                log.warning("final replay read failed: %s", e)
             if self.updates:
                 self.save_checkpoint()
                 self.publish()
-            self._rate_mark = (self._rate_mark[0] - 1.0, *self._rate_mark[1:])
-            self._report()
+            self._report(force=True)
             if self._tb is not None:
                 self._tb.close()
         return self.status()

@@ -55,8 +55,14 @@ def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
         pipe.execute()
 
     def progress() -> dict | None:
-        raw = client.get(keys.learner_status)
-        return json.loads(raw) if raw else None
+        pipe = client.pipeline(transaction=False)
+        pipe.get(keys.learner_status)
+        pipe.hvals(keys.produced)
+        raw, produced = pipe.execute()
+        if not raw:
+            return None
+        # the fleet's own count of what it sent: fresh even when the learner's status is stale
+        return {**json.loads(raw), "produced_total": sum(int(x) for x in produced)}
 
     worker = ActorWorker(cfg, s.actor_id, writer, weights, status_sink, chunk_size=s.chunk_size,
                          pull_every=s.pull_every, progress=progress, max_ahead=s.max_ahead)
