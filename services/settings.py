@@ -16,6 +16,16 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 log = logging.getLogger("crar")
 
 
+def redact_url(url: str) -> str:
+    """The URL without its password, for logs."""
+    u = urlparse(url)
+    if u.password is None:
+        return url
+    host = u.hostname or ""
+    netloc = f"{u.username or ''}:***@{host}" + (f":{u.port}" if u.port else "")
+    return u._replace(netloc=netloc).geturl()
+
+
 def check_variant(v: str) -> str:
     """A known method variant, else ValueError naming the choices (imports lazily)."""
     from crar_common.run_config import VARIANTS
@@ -90,10 +100,11 @@ def connect_redis(url: str, wait_s: float):
         except (redis.ConnectionError, redis.TimeoutError, OSError) as e:
             last = e
         except redis.AuthenticationError as e:
-            print(f"crar: Redis at {url} refused the credentials: {e}", file=sys.stderr)
+            print(f"crar: Redis at {redact_url(url)} refused the credentials: {e}", file=sys.stderr)
             raise SystemExit(2) from None
         if time.monotonic() + delay > deadline:
-            print(f"crar: cannot reach Redis at {url} ({last}); set CRAR_REDIS_URL or --redis-url", file=sys.stderr)
+            print(f"crar: cannot reach Redis at {redact_url(url)} ({last}); set CRAR_REDIS_URL or --redis-url",
+                  file=sys.stderr)
             raise SystemExit(2)
         time.sleep(delay)
         delay = min(2.0, delay * 2)

@@ -170,3 +170,32 @@ def test_bad_settings_fail_fast_with_a_clear_message(tmp_path):
     out = subprocess.run([sys.executable, "-m", "services.actor", "--variant", "ppo"], env=os.environ,
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert out.returncode == 2 and "unknown variant" in out.stderr
+
+
+def test_redis_password_is_redacted_in_logs():
+    from services.settings import redact_url
+
+    assert redact_url("redis://:s3cret@redis:6379/0") == "redis://:***@redis:6379/0"
+    assert redact_url("redis://127.0.0.1:6379/0") == "redis://127.0.0.1:6379/0"
+
+
+def test_actor_refuses_non_finite_weights():
+    import torch
+
+    from crar_common.training.actor_loop import ActorWorker
+    from crar_common.training.learner import CRARLearner
+    from crar_common.transport.replay import InMemoryReplay
+    from crar_common.transport.weights import InMemoryWeightStore
+
+    cfg = tiny_config("td3")
+    store = InMemoryWeightStore(cfg.hash)
+    w = CRARLearner(cfg).weights()
+    bad = {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in w.items()}
+    store.publish(bad)
+    worker = ActorWorker(cfg, 0, InMemoryReplay(100), store)
+    before = {k: v.clone() for k, v in worker.policy.state_dict().items()}
+    assert worker.pull_weights() is False
+    assert all(torch.equal(before[k], v) for k, v in worker.policy.state_dict().items())
+    store.publish(w)  # the next good version is taken
+    assert worker.pull_weights() is True and worker.weights_version == 2
+    worker.env.close()

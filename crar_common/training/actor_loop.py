@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from threading import Event
 
 import numpy as np
+import torch
 
 from crar_common.agent import CRARAgent
 from crar_common.agents.policy import InferencePolicy
@@ -54,6 +55,7 @@ class ActorWorker:
         self.explore_std = actor_explore_std(cfg.td3.explore_std, actor_id) if explore_std is None else explore_std
         self.weights_timeout_s = weights_timeout_s
         self.progress, self.max_ahead = progress, max_ahead
+        self.max_throttle_s = 60.0
         self.throttled_s = 0.0
         self.env = NavEnv(cfg.train.scene, cfg.env)
         self.policy = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
@@ -73,6 +75,10 @@ class ActorWorker:
             log.debug("weights pull failed: %s", e)
             return False
         if blob is None:
+            return False
+        if not all(bool(torch.isfinite(t).all()) for t in blob.tensors.values() if t.is_floating_point()):
+            log.error("actor %d: refusing weights version %d with non-finite values", self.actor_id, blob.version)
+            self.weights_version = blob.version  # do not fetch the same bad version again
             return False
         self.policy.load_state_dict(blob.tensors)
         self.agent.set_trusted(blob.meta.get("trusted", [False] * 3))
@@ -96,15 +102,19 @@ class ActorWorker:
             return
         t0 = time.monotonic()
         while not stop.is_set():
+            if time.monotonic() - t0 > self.max_throttle_s:  # never wait forever on a learner
+                log.warning("actor %d: learner far behind for %.0f s; collecting anyway", self.actor_id,
+                            self.max_throttle_s)
+                break
             try:
                 p = self.progress()
             except Exception:
                 return
             if not p or p.get("replay_size", 0) < self.cfg.train.learning_starts:
                 break
-            consumed = p.get("updates", 0) / self.cfg.train.utd
-            sent = max(p.get("produced_total", 0), p.get("received", 0))
-            if sent - consumed <= self.max_ahead:
+            stale = time.time() - p.get("time", time.time()) > 5.0  # a stalled learner: wait for it
+            ahead = p.get("received", 0) - (self.cfg.train.learning_starts + p.get("updates", 0) / self.cfg.train.utd)
+            if not stale and ahead <= self.max_ahead:
                 break
             self._heartbeat()
             stop.wait(0.05)

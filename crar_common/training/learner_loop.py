@@ -30,7 +30,7 @@ def _transport_errors() -> tuple[type[BaseException], ...]:
     try:
         import redis
 
-        return (redis.ConnectionError, redis.TimeoutError, ConnectionError, OSError)
+        return (redis.RedisError, ConnectionError, OSError)
     except ImportError:  # pragma: no cover
         return (ConnectionError, OSError)
 
@@ -76,10 +76,11 @@ class LearnerService:
         return self.received_base + self.source.received
 
     def allowed_updates(self) -> int:
-        """Updates the update-to-data ratio allows now: floor(utd * received) - updates done."""
+        """Updates the update-to-data ratio allows now: floor(utd * (received - min_replay)) - updates
+        done, i.e. credit is earned from the moment updates may start (as in local training)."""
         if len(self.source) < self.min_replay:
             return 0
-        return int(self.cfg.train.utd * self.received) - self.updates
+        return int(self.cfg.train.utd * (self.received - self.min_replay)) - self.updates
 
     # ------------------------------------------------------------------ resume / checkpoints
     def _resume(self) -> None:
@@ -120,6 +121,12 @@ class LearnerService:
             except _transport_errors() as e:
                 log.warning("could not list checkpoint %s in Redis: %s", name, e)
         return path
+
+    def _safe_checkpoint(self) -> None:
+        try:
+            self.save_checkpoint()
+        except OSError as e:  # a full or failing disk must not kill training
+            log.error("checkpoint at %d updates failed: %s", self.updates, e)
 
     # ------------------------------------------------------------------ weights / status
     def publish(self) -> None:
@@ -211,7 +218,7 @@ class LearnerService:
                     if self.updates % self.publish_every == 0:
                         self.publish()
                     if self.checkpoint_every and self.updates % self.checkpoint_every == 0:
-                        self.save_checkpoint()
+                        self._safe_checkpoint()
                 self._report()
         finally:
             try:  # take in what the actors flushed on their way out, so it is counted
@@ -221,7 +228,7 @@ class LearnerService:
             except errors as e:
                 log.warning("final replay read failed: %s", e)
             if self.updates:
-                self.save_checkpoint()
+                self._safe_checkpoint()
                 self.publish()
             self._report(force=True)
             if self._tb is not None:

@@ -147,8 +147,10 @@ class LocalTrainer:
                 while self.credit >= 1.0:
                     self._update()
                     self.credit -= 1.0
-            if term or trunc:
+            if term or trunc or self._stop:
                 break
+        if self._stop and not (term or trunc):  # interrupted: the episode does not count
+            return {"interrupted": True}
         self.corrected_steps += corrected
         self.episode += 1
         self.recent.append(info["event"])
@@ -168,9 +170,8 @@ class LocalTrainer:
         target = episodes if episodes is not None else t.episodes
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
-        def _stop(signum, frame):
+        def _stop(signum, frame):  # finish the current step (never half an update), then stop
             self._stop = True
-            raise KeyboardInterrupt
 
         for s in old:
             signal.signal(s, _stop)
@@ -180,6 +181,8 @@ class LocalTrainer:
         try:
             while self.episode < target:
                 stats = self.run_episode()
+                if self._stop:
+                    raise KeyboardInterrupt
                 stats["steps_per_s"] = (self.env_steps - steps0) / max(1e-9, time.perf_counter() - t0)
                 self._log(stats)
                 bar.update(1)
@@ -197,7 +200,7 @@ class LocalTrainer:
             bar.close()
             for s, h in old.items():
                 signal.signal(s, h)
-        if self.episode % max(1, t.checkpoint_every) != 0:
+        if not t.checkpoint_every or self.episode % t.checkpoint_every != 0:
             self.save()
         return {"episodes": self.episode, "env_steps": self.env_steps, "updates": self.updates,
                 "steps_per_s": (self.env_steps - steps0) / max(1e-9, time.perf_counter() - t0),

@@ -114,7 +114,7 @@ class RedisReplayWriter:
                     pipe.xadd(self.keys.replay, {"d": blob}, maxlen=self.maxlen, approximate=True)
                 pipe.hincrby(self.keys.produced, str(self.actor_id), rows)
                 pipe.execute()
-            except (redis.ConnectionError, redis.TimeoutError, OSError) as e:
+            except (redis.RedisError, OSError) as e:  # down, timed out, OOM, read-only replica
                 self.failures += 1
                 if self.failures == 1 or self.failures % 50 == 0:
                     log.warning("replay send failed (%s); %d transitions held", e, self._pending_rows)

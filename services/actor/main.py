@@ -17,6 +17,7 @@ from services.settings import (
     build_settings,
     connect_redis,
     install_stop_handlers,
+    redact_url,
     setup_logging,
 )
 
@@ -55,19 +56,13 @@ def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
         pipe.execute()
 
     def progress() -> dict | None:
-        pipe = client.pipeline(transaction=False)
-        pipe.get(keys.learner_status)
-        pipe.hvals(keys.produced)
-        raw, produced = pipe.execute()
-        if not raw:
-            return None
-        # the fleet's own count of what it sent: fresh even when the learner's status is stale
-        return {**json.loads(raw), "produced_total": sum(int(x) for x in produced)}
+        raw = client.get(keys.learner_status)
+        return json.loads(raw) if raw else None
 
     worker = ActorWorker(cfg, s.actor_id, writer, weights, status_sink, chunk_size=s.chunk_size,
                          pull_every=s.pull_every, progress=progress, max_ahead=s.max_ahead)
     log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,
-             s.redis_url)
+             redact_url(s.redis_url))
     return worker, writer
 
 

@@ -23,6 +23,7 @@ from services.api.schemas import ActRequest, BatchRequest
 from services.api.settings import APISettings
 from services.api.status import make_redis_client
 from services.api.telemetry import APIMiddleware, Telemetry
+from services.settings import redact_url
 
 log = logging.getLogger("crar.api")
 
@@ -122,7 +123,7 @@ def create_app(settings: APISettings) -> FastAPI:
                 state.redis_result(True)
             except Exception as e:
                 state.redis_result(False, f"{type(e).__name__}: {e}")
-                log.warning("Redis at %s not reachable (%s): serving files until it is", settings.redis_url, e)
+                log.warning("Redis at %s not reachable (%s): serving files until it is", redact_url(settings.redis_url), e)
         await holder.start()
         # everything loaded so far (torch, numpy, the model) lives as long as the process: keep
         # it out of the cyclic GC so a full collection does not walk it in the middle of /act

@@ -297,7 +297,10 @@ def checkpoint_detail(ckpt_id: CkptId, state: State) -> Response:
         verified, error = False, str(e)
     meta = {k: v for k, v in meta.items() if k != "rng"}  # RNG states: resume detail, not metadata
     served = state.holder.current
-    files = {f.name: f.stat().st_size for f in sorted(p.iterdir()) if f.is_file()}
+    try:
+        files = {f.name: f.stat().st_size for f in sorted(p.iterdir()) if f.is_file()}
+    except OSError:  # pruned by the learner while we read it
+        raise HTTPException(404, f"checkpoint {ckpt_id!r} was removed") from None
     return _json(finite_or_none({"id": ckpt_id, "verified": verified, "error": error, "file_sizes": files,
                                  "config_hash_recomputed": _config_hash(meta),
                                  "active": served is not None and served.checkpoint == ckpt_id, **meta}))
@@ -326,7 +329,7 @@ async def activate(ckpt_id: CkptId, state: State) -> Response:
     p = await asyncio.to_thread(_find, state, ckpt_id)  # may ask Redis: off the event loop
     try:
         m = await state.holder.activate(p)
-    except ValueError as e:
+    except (ValueError, OSError) as e:  # corrupt, unreadable, or pruned meanwhile
         raise HTTPException(409, f"cannot serve {ckpt_id}: {e}") from None
     return _json(finite_or_none(m.info()))
 

@@ -19,6 +19,7 @@ from services.settings import (
     build_settings,
     connect_redis,
     install_stop_handlers,
+    redact_url,
     setup_logging,
 )
 
@@ -65,7 +66,7 @@ def build_learner(s: LearnerSettings) -> LearnerService:
                          checkpoint_sink, publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
                          min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir)
     log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
-             cfg.hash, s.redis_url, s.checkpoint_dir)
+             cfg.hash, redact_url(s.redis_url), s.checkpoint_dir)
     return svc
 
 
