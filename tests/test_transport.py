@@ -202,3 +202,12 @@ def test_redis_weights_of_another_config_are_refused(redis_client):
     RedisWeightStore(redis_client, Keys("w2"), HASH).publish({"policy.w": torch.ones(2)})
     other = RedisWeightStore(redis_client, Keys("w2"), "ffffffffffffffff")
     assert other.fetch_if_newer(0) is None and other.refused == 1
+
+
+def test_redis_weight_versions_never_go_back_after_a_flush(redis_client):
+    store = RedisWeightStore(redis_client, Keys("w3"), HASH)
+    for _ in range(3):
+        store.publish({"policy.w": torch.ones(2)})
+    redis_client.flushdb()  # Redis lost everything (no persistence, restarted)
+    assert store.publish({"policy.w": torch.ones(2)}) == 4  # consumers holding v3 still see it as newer
+    assert RedisWeightStore(redis_client, Keys("w3"), HASH).fetch_if_newer(3).version == 4

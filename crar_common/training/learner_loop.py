@@ -95,6 +95,8 @@ class LearnerService:
         self.learner.load_state_dict(ckpt.load_trainer_state(path))
         self.received_base = int(meta["received"])
         self.weights_version = int(meta["weights_version"])
+        if hasattr(self.weights, "floor"):  # publish above every version consumers may hold
+            self.weights.floor = self.weights_version
         self.rng.bit_generator.state = meta["rng"]
         restored = self.source.rebuild(meta["replay_offset"]) if meta["replay_offset"] != "0-0" else 0
         self.source.received = 0

@@ -53,9 +53,16 @@ class RedisWeightStore:
     def __init__(self, client, keys: Keys, config_hash: str):
         self.client, self.keys, self.config_hash = client, keys, config_hash
         self.refused = 0
+        # the publisher's last version: versions never go back, even if Redis lost the counter
+        # (flushed, or restarted without persistence), so consumers never ignore new weights
+        self.floor = 0
 
     def publish(self, tensors: dict[str, torch.Tensor], **meta) -> int:
         version = int(self.client.hincrby(self.keys.weights, "next", 1))
+        if version <= self.floor:
+            version = self.floor + 1
+            self.client.hset(self.keys.weights, "next", version)
+        self.floor = version
         blob = encode_weights(tensors, version, self.config_hash, **meta)
         self.client.hset(self.keys.weights, mapping={"version": version, "config_hash": self.config_hash,
                                                      "blob": blob})
