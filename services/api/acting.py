@@ -196,8 +196,11 @@ def step_batch(model: ServedModel, items: list[StepInput], registry: RobotRegist
     obs, scans = build_observations(model, items)
     states = [registry.get(it.robot_id, model, now) for it in items]
     for st, it in zip(states, items, strict=True):
-        if it.reset:
+        if it.reset:  # a new episode: empty stack, and the deploy-time correction re-armed (eq. 13)
             st.agent.reset()
+            c = st.agent.corrector
+            c.load_state_dict({"k_eta": 0, "switched_off": False, "n_activations": c.n_activations,
+                               "enabled": c.enabled})
         if it.prev_scans is not None:  # the robot sent t-2, t-1 itself: they replace the stack
             st.agent._scans.clear()  # noqa: SLF001
             st.agent._scans.extend(np.clip(it.prev_scans, r.l_min, r.l_max))  # noqa: SLF001
