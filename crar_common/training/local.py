@@ -127,6 +127,7 @@ class LocalTrainer:
         labeler = RiskLabeler()
         o = agent.observe(obs, info["scan"], info["goal_bearing"])
         ret, steps, corrected = 0.0, 0, 0
+        gap_v, gap_w = [], []  # |v* - v|, |omega* - omega| when the correction fired (eq. 14's test)
         while True:
             a_n = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) if self.env_steps < t.warmup_steps else None
             res = agent.act(o, cfg.td3.explore_std, self.rng, a_n=a_n)
@@ -141,6 +142,9 @@ class LocalTrainer:
             ret += reward
             steps += 1
             corrected += res.corrected
+            if res.corrected:
+                gap_v.append(abs(res.gate.v_star - float(res.policy_action[0])))
+                gap_w.append(abs(res.gate.omega_star - float(res.policy_action[1])))
             self.env_steps += 1
             if len(self.replay) >= t.learning_starts:
                 self.credit += t.utd
@@ -157,6 +161,8 @@ class LocalTrainer:
         c = agent.corrector
         return {"episode": self.episode, "return": ret, "steps": steps, "outcome": info["event"],
                 "corrected_steps": corrected, "k_eta": c.k_eta, "correction_on": c.active(),
+                "correction_gap_v": float(np.mean(gap_v)) if gap_v else None,
+                "correction_gap_omega": float(np.mean(gap_w)) if gap_w else None,
                 "sigma_stage": self.pred.stage if self.pred else 0, "env_steps": self.env_steps,
                 "updates": self.updates, "success_rate_20": self.success_rate()}
 
