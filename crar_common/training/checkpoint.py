@@ -114,6 +114,20 @@ def latest_valid(directory: Path) -> Path | None:
     return None
 
 
+def resumable(directory: Path, config_hash: str, hint: str = "") -> tuple[Path, dict[str, Any]] | None:
+    """The newest valid checkpoint in ``directory`` and its metadata, or None when there is none.
+    Raises ValueError when it was made under another config (resuming would mix settings)."""
+    path = latest_valid(directory)
+    if path is None:
+        log.info("no checkpoint in %s: starting fresh", directory)
+        return None
+    meta = read_meta(path)
+    if meta["config_hash"] != config_hash:
+        raise ValueError(f"checkpoint {path} was made with config {meta['config_hash']}, this run is "
+                         f"{config_hash}: refusing to resume with different settings{hint}")
+    return path, meta
+
+
 def prune(directory: Path, keep_last: int) -> None:
     for p in list_checkpoints(directory)[:-keep_last] if keep_last > 0 else []:
         shutil.rmtree(p, ignore_errors=True)

@@ -84,14 +84,10 @@ class LearnerService:
 
     # ------------------------------------------------------------------ resume / checkpoints
     def _resume(self) -> None:
-        path = ckpt.latest_valid(self.ckpt_dir)
-        if path is None:
-            log.info("no checkpoint in %s: fresh learner", self.ckpt_dir)
+        found = ckpt.resumable(self.ckpt_dir, self.cfg.hash, " (point CRAR_CHECKPOINT_DIR elsewhere)")
+        if found is None:
             return
-        meta = ckpt.read_meta(path)
-        if meta["config_hash"] != self.cfg.hash:
-            raise ValueError(f"checkpoint {path} has config {meta['config_hash']}, this learner runs "
-                             f"{self.cfg.hash}: point CRAR_CHECKPOINT_DIR elsewhere or use the same settings")
+        path, meta = found
         self.learner.load_state_dict(ckpt.load_trainer_state(path))
         self.received_base = int(meta["received"])
         self.weights_version = int(meta["weights_version"])

@@ -266,14 +266,10 @@ class LocalTrainer:
         return path
 
     def _resume(self) -> None:
-        path = ckpt.latest_valid(self.ckpt_dir)
-        if path is None:
-            log.info("no checkpoint in %s: starting fresh", self.ckpt_dir)
+        found = ckpt.resumable(self.ckpt_dir, self.cfg.hash)
+        if found is None:
             return
-        meta = ckpt.read_meta(path)
-        if meta["config_hash"] != self.cfg.hash:
-            raise ValueError(f"checkpoint {path} was made with config {meta['config_hash']}, this run is "
-                             f"{self.cfg.hash}: refusing to resume with different settings")
+        path, meta = found
         self.learner.load_state_dict(ckpt.load_trainer_state(path))
         self.episode, self.env_steps = meta["episode"], meta["env_steps"]
         self.credit, self.weights_version, self.best_sr = meta["credit"], meta["weights_version"] - 1, meta["best_sr"]
