@@ -132,6 +132,51 @@ def risk_map_cmd(
     typer.echo(f"wrote {render_risk_map(out, scene, seed, index, step, policy)}")
 
 
+@app.command("reproduce")
+def reproduce_cmd(
+    profile: Annotated[str, typer.Option(help="full | quick | tiny")] = "full",
+    quick: Annotated[bool, typer.Option("--quick", help="same as --profile quick: the whole pipeline, tiny budget")] = False,
+    out: Annotated[Path | None, typer.Option(help="runs and evaluations; default runs/repro/<profile>")] = None,
+    report: Annotated[Path | None, typer.Option(help="default docs/results.md (full) or <out>/results.md")] = None,
+    stage: Annotated[list[str] | None, typer.Option(help="train | eval | overhead | report (repeatable; default all)")] = None,
+    remeasure: Annotated[bool, typer.Option(help="measure Table II again even if stored")] = False,
+    export: Annotated[Path | None, typer.Option(help="also write each method's seed-0 policy here (e.g. models)")] = None,
+    no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
+) -> None:
+    """Train every method, evaluate on test env 1/2 and the density sweep, write Tables II-V and Figs. 4, 6-8."""
+    import logging
+
+    from crar_common.reproduce.pipeline import STAGES, export_models, reproduce
+    from crar_common.reproduce.profiles import PROFILES
+
+    name = "quick" if quick else profile
+    if name not in PROFILES:
+        raise typer.BadParameter(f"unknown profile {name!r}; choose from {', '.join(PROFILES)}", param_hint="--profile")
+    stages = tuple(stage) if stage else STAGES
+    bad = [s for s in stages if s not in STAGES]
+    if bad:
+        raise typer.BadParameter(f"unknown stage {bad[0]!r}; choose from {', '.join(STAGES)}", param_hint="--stage")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    prof = PROFILES[name]
+    out = out or Path("runs/repro") / name
+    report = report or (Path("docs/results.md") if name == "full" else out / "results.md")
+    try:
+        path = reproduce(prof, out, report, stages, progress=not no_progress, remeasure=remeasure)
+    except KeyboardInterrupt:
+        typer.echo(f"stopped; run the same command again to continue from {out}")
+        raise typer.Exit(130) from None
+    except FileNotFoundError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    if export is not None:
+        from crar_common.reproduce.profiles import ALL_METHODS
+
+        for p in export_models(prof, out, export, tuple(m for m in ALL_METHODS if m in prof.seeds)):
+            typer.echo(f"exported {p}")
+    if path is not None:
+        typer.echo(f"wrote {path}")
+
+
 RedisOpt = Annotated[str | None, typer.Option(help="env CRAR_REDIS_URL")]
 RunOpt = Annotated[str | None, typer.Option(help="env CRAR_RUN_ID: namespaces every Redis key")]
 VariantOpt = Annotated[str | None, typer.Option(help="env CRAR_VARIANT")]

@@ -1,0 +1,107 @@
+"""Stage 2 of a reproduction: evaluate every trained run and ORCA on every scene of the profile.
+
+The test episodes are `episode_seed(profile.eval_seed, i)`, i < eval_episodes: the same for every
+policy, and disjoint from the validation seeds (1000+) that chose the `best` checkpoints. One JSON
+per (run, scene) under `<out>/eval/`; a result whose checkpoint (weights sha256) and episode
+count match is kept, so the stage resumes after an interruption.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+from tqdm import tqdm
+
+from crar_common.reproduce.profiles import Profile
+from crar_common.reproduce.train import run_dir
+from crar_common.training import checkpoint as ckpt
+
+log = logging.getLogger(__name__)
+ORCA = "orca"
+
+
+def run_checkpoint(out: Path, profile: Profile, method: str, seed: int) -> Path:
+    """The checkpoint of a run that the tables evaluate: the final one, or `best` on validation."""
+    d = run_dir(out, method, seed) / "checkpoints"
+    path = d / "best" if profile.checkpoint == "best" else d / f"ckpt-{profile.episodes:06d}"
+    if not (path / "meta.json").exists():
+        raise FileNotFoundError(f"{path} is missing: train {method} seed {seed} first")
+    return path
+
+
+def policy_id(path: Path | str) -> str:
+    """What identifies an evaluated policy: its weights' sha256 (checkpoints) or its name (ORCA)."""
+    if str(path) == ORCA:
+        return ORCA
+    return ckpt.read_meta(Path(path), verify=False)["files"]["weights.safetensors"]
+
+
+def result_path(out: Path, label: str, scene: str) -> Path:
+    return out / "eval" / label / f"{scene}.json"
+
+
+def _fresh(path: Path, pid: str, episodes: int, seed: int) -> bool:
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return d.get("policy_id") == pid and len(d.get("episodes", [])) == episodes and d.get("seed") == seed
+
+
+def _eval_one(policy: str, label: str, scene: str, episodes: int, seed: int, out: str, pid: str) -> dict:
+    import torch
+
+    from crar_common.evaluation import evaluate, make_policy, write_results
+
+    torch.set_num_threads(1)
+    pol = make_policy(policy)
+    res = evaluate(pol, scene, episodes, seed, config=getattr(pol, "env_config", None), progress=False)
+    prefix = result_path(Path(out), label, scene).with_suffix("")
+    js, _ = write_results(prefix, label, scene, seed, res)
+    d = json.loads(js.read_text())
+    d.update(policy=str(policy), policy_id=pid)
+    js.write_text(json.dumps(d, indent=1))
+    return res["aggregate"]
+
+
+def eval_jobs(out: Path, profile: Profile) -> list[tuple[str, str, str]]:
+    """(policy, label, scene) for every run of the profile and ORCA."""
+    refs = [(ORCA, ORCA)] + [(str(run_checkpoint(out, profile, m, s)), f"{m}-s{s}") for m, s in profile.jobs()]
+    return [(p, label, sc) for sc in profile.eval_scenes for p, label in refs]
+
+
+def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
+    todo = []
+    for policy, label, scene in eval_jobs(out, profile):
+        pid = policy_id(policy)
+        if not _fresh(result_path(out, label, scene), pid, profile.eval_episodes, profile.eval_seed):
+            todo.append((policy, label, scene, pid))
+    if not todo:
+        return
+    log.info("evaluating %d (policy, scene) pairs on %d episodes each", len(todo), profile.eval_episodes)
+    bar = tqdm(total=len(todo), desc=f"eval [{profile.name}]", unit="run", disable=not progress)
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=profile.workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_eval_one, p, label, sc, profile.eval_episodes, profile.eval_seed, str(out), pid):
+                   (label, sc) for p, label, sc, pid in todo}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                label, sc = futures[f]
+                agg = f.result()
+                bar.update(1)
+                bar.set_postfix_str(f"{label} {sc} SR {agg['SR']:.2f}")
+    bar.close()
+
+
+def load_results(out: Path, profile: Profile) -> dict[tuple[str, str], dict]:
+    """(label, scene) -> the stored evaluation JSON."""
+    res = {}
+    for _, label, scene in eval_jobs(out, profile):
+        res[(label, scene)] = json.loads(result_path(out, label, scene).read_text())
+    return res

@@ -1,0 +1,91 @@
+"""`crar reproduce`: train -> evaluate -> Table II -> figures -> results.md, each stage resumable.
+
+    crar reproduce                      # the full profile (about 2 h here), report in docs/results.md
+    crar reproduce --quick              # the whole pipeline on a toy budget (a few minutes)
+    crar reproduce --stage report       # only regenerate figures and tables from saved runs
+
+Training and evaluation skip what is already done (a run's done.json, an evaluation JSON with the
+same checkpoint hash), and a stopped training run continues from its last checkpoint, so the
+command can be stopped and started again across sessions.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+from crar_common.reproduce.evaluate import evaluate_all, load_results, run_checkpoint
+from crar_common.reproduce.figures import figure4, figure6, figure7, figure8
+from crar_common.reproduce.profiles import Profile
+from crar_common.reproduce.report import write_report
+from crar_common.reproduce.train import train_all
+from crar_common.training import checkpoint as ckpt
+
+log = logging.getLogger(__name__)
+STAGES = ("train", "eval", "overhead", "report")
+
+
+def measure_table2(profile: Profile, out: Path, again: bool = False, threads: int = 2) -> dict:
+    """Table II, measured once and stored in <out>/overhead.json (again=True measures anew)."""
+    f = out / "overhead.json"
+    if f.exists() and not again:
+        return json.loads(f.read_text())
+    import torch
+
+    from crar_common.overhead import measure_overhead
+
+    old = torch.get_num_threads()
+    load = os.getloadavg()[0]
+    try:
+        med = measure_overhead(profile.overhead_steps, profile.overhead_updates, threads)
+    finally:
+        torch.set_num_threads(old)
+    res = {"ms": med, "threads": threads, "steps": profile.overhead_steps, "updates": profile.overhead_updates,
+           "cpu": f"{os.cpu_count()} cores", "measured_at": time.time(),
+           "load_before": load}
+    out.mkdir(parents=True, exist_ok=True)
+    f.write_text(json.dumps(res, indent=1))
+    return res
+
+
+def export_models(profile: Profile, out: Path, dest: Path, methods: tuple[str, ...]) -> list[Path]:
+    """Inference-only copies (weights + metadata, no optimiser state) of each method's seed-0 run,
+    for `crar eval`, `crar render` and the API out of the box."""
+    written = []
+    for m in methods:
+        src = run_checkpoint(out, profile, m, profile.seeds[m][0])
+        meta = ckpt.read_meta(src)
+        meta = {k: v for k, v in meta.items() if k not in ("files", "schema", "written_at")}
+        meta["exported_from"] = f"{src} ({profile.name} profile, {profile.checkpoint} checkpoint)"
+        written.append(ckpt.write_checkpoint(dest, f"{m}-s{profile.seeds[m][0]}", ckpt.load_weights(src), meta))
+    return written
+
+
+def reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...] = STAGES, progress: bool = True,
+              remeasure: bool = False) -> Path | None:
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if "train" in stages:
+        train_all(profile, out, progress)
+        log.info("train stage done after %.0f s", time.perf_counter() - t0)
+    if "eval" in stages:
+        evaluate_all(profile, out, progress)
+        log.info("eval stage done after %.0f s", time.perf_counter() - t0)
+    if "overhead" in stages or "report" in stages:
+        overhead = measure_table2(profile, out, again=remeasure and "overhead" in stages)
+    if "report" not in stages:
+        return None
+    results = load_results(out, profile)
+    fig_dir = report.parent / "figures" / f"repro-{profile.name}"
+    figs = {"fig6": figure6(out, profile, fig_dir / "fig6_training_reward.png"),
+            "fig7": figure7(out, profile, fig_dir / "fig7_trajectories.png"),
+            "fig8": figure8(results, profile, fig_dir / "fig8_curvature_safety.png",
+                            "test2" if "test2" in profile.eval_scenes else profile.eval_scenes[-1])}
+    if "crar" in profile.seeds:
+        figs["fig4"] = figure4(out, profile, fig_dir / "fig4_risk_map.png")
+    path = write_report(report, out, profile, results, overhead, figs)
+    log.info("wrote %s after %.0f s", path, time.perf_counter() - t0)
+    return path

@@ -1,0 +1,208 @@
+"""Stage 4 of a reproduction: docs/results.md, every number taken from the saved runs and evaluations."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from crar_common.metrics import TABLE_COLUMNS
+from crar_common.overhead import PAPER_TABLE_II, TABLE_II_COLUMNS
+from crar_common.reproduce.evaluate import ORCA
+from crar_common.reproduce.figures import LABELS
+from crar_common.reproduce.paper import PAPER
+from crar_common.reproduce.profiles import Profile
+from crar_common.reproduce.train import run_config, run_dir
+
+TABLES = {  # table -> (scenes, methods in the paper's row order)
+    "III": (("test1", "test2"), (ORCA, "ddpg", "td3", "sesn", "o-td3", "crar")),
+    "IV": (("test1", "test2"), ("ddpg", "td3", "crar-rc", "crar-rs", "crar-sc", "crar-d", "crar")),
+    "V": (("density0", "density5", "density10"), (ORCA, "ddpg", "td3", "sesn", "o-td3", "crar")),
+}
+SCENE_TITLES = {"test1": "Test Environment 1 (5 pedestrians and 10 obstacles)",
+                "test2": "Test Environment 2 (10 pedestrians and 20 obstacles)",
+                "density0": "0 pedestrians and 20 obstacles", "density5": "5 pedestrians and 20 obstacles",
+                "density10": "10 pedestrians and 20 obstacles"}
+
+
+def seed_stats(results: dict, profile: Profile, method: str, scene: str) -> dict[str, tuple[float, float, int]]:
+    """Metric -> (mean over seeds, sample std over seeds (nan for one seed), number of seeds)."""
+    labels = [ORCA] if method == ORCA else [f"{method}-s{s}" for s in profile.seeds[method]]
+    out = {}
+    for c in TABLE_COLUMNS:
+        vals = np.array([results[(lb, scene)]["aggregate"][c] for lb in labels], dtype=float)
+        vals = vals[~np.isnan(vals)]
+        mean = float(vals.mean()) if len(vals) else math.nan
+        std = float(vals.std(ddof=1)) if len(vals) > 1 else math.nan
+        out[c] = (mean, std, len(labels))
+    return out
+
+
+def _cell(mean: float, std: float, paper: float | None) -> str:
+    s = "n/a" if math.isnan(mean) else f"{mean:.2f}"
+    if not math.isnan(std):
+        s += f" ± {std:.2f}"
+    if paper is not None:
+        s += f" ({paper:.2f})"
+    return s
+
+
+def table_md(results: dict, profile: Profile, table: str, scene: str) -> str:
+    _, methods = TABLES[table]
+    paper = PAPER.get((table, scene), {})
+    head = "| method | seeds | " + " | ".join(c.replace("rho_", "ρ") for c in TABLE_COLUMNS) + " |"
+    rows = [head, "|" + "---|" * (len(TABLE_COLUMNS) + 2)]
+    for m in methods:
+        if m != ORCA and m not in profile.seeds:
+            continue
+        st = seed_stats(results, profile, m, scene)
+        p = paper.get(m)
+        cells = [_cell(*st[c][:2], p[i] if p else None) for i, c in enumerate(TABLE_COLUMNS)]
+        n = "-" if m == ORCA else str(st["SR"][2])
+        rows.append(f"| {LABELS[m]} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def per_seed_sr(results: dict, profile: Profile, scenes: tuple[str, ...]) -> str:
+    rows = ["| method | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
+    for m in profile.methods:
+        cells = [", ".join(f"{results[(f'{m}-s{s}', sc)]['aggregate']['SR']:.2f}" for s in profile.seeds[m])
+                 for sc in scenes]
+        rows.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def convergence(out: Path, profile: Profile, level: float = 0.9) -> str:
+    """First episode at which the 20-episode training success rate reaches `level`, per seed."""
+    rows = [f"| method | episode where 20-episode training SR first >= {level:.1f}, per seed | final 20-episode "
+            "training SR | risk correction at the end (k_eta gate) |", "|---|---|---|---|"]
+    for m in profile.methods:
+        firsts, finals, corr = [], [], []
+        for s in profile.seeds[m]:
+            eps = {}
+            for line in (run_dir(out, m, s) / "metrics.jsonl").read_text().splitlines():
+                r = json.loads(line)
+                if "success_rate_20" in r:
+                    eps[r["episode"]] = r
+            ordered = [eps[e] for e in sorted(eps)]
+            hit = next((r["episode"] for r in ordered if r["episode"] >= 20 and r["success_rate_20"] >= level), None)
+            firsts.append("never" if hit is None else str(hit))
+            finals.append(f"{ordered[-1]['success_rate_20']:.2f}" if ordered else "-")
+            corr.append("on" if ordered and ordered[-1]["correction_on"] else "off")
+        rows.append(f"| {LABELS[m]} | {', '.join(firsts)} | {', '.join(finals)} | {', '.join(corr)} |")
+    return "\n".join(rows)
+
+
+def budget_md(out: Path, profile: Profile) -> str:
+    cfg = run_config(profile, "crar", 0)
+    t, td3 = cfg.train, cfg.td3
+    done = [json.loads((run_dir(out, m, s) / "done.json").read_text()) for m, s in profile.jobs()]
+    wall = sum(d["wall_s"] for d in done)
+    steps = sum(d["env_steps"] for d in done)
+    lines = [
+        f"- episodes per run **{t.episodes}** (paper: 1,000), update-to-data ratio **{t.utd}**, TD3 batch "
+        f"**{td3.batch_size}**, predictor batch {cfg.predictor.batch_size}, hidden layers **{list(td3.hidden)}**, "
+        f"replay {t.replay_capacity:,}, {t.warmup_steps} uniform-random warm-up steps, updates from "
+        f"{t.learning_starts} transitions, exploration std {td3.explore_std}, {t.torch_threads} torch thread per run, "
+        f"{profile.workers} runs side by side.",
+        "- Identical for every method: only `VariantConfig` differs (`crar_common/run_config.py`).",
+        (f"- Validation every {t.eval_every} episodes on {t.eval_episodes} episodes of {t.eval_scene} with seeds "
+         f"{t.eval_seed}+ (never the test seeds) picks each run's `best` checkpoint. " if t.eval_every else "- ")
+        + f"The tables evaluate the **{profile.checkpoint}** checkpoint of each run, on {profile.eval_episodes} "
+          f"episodes per scene with test seed {profile.eval_seed}.",
+        f"- Measured: {len(done)} runs, {steps:,} env steps, {wall / 3600:.2f} h of run time in all "
+        f"({wall / 3600 / profile.workers:.2f} h of wall time at {profile.workers} side by side), "
+        f"{steps / wall:.0f} env steps/s per run on average.",
+        "",
+        "| run | episodes | env steps | learner updates | wall s | env steps/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for d in done:
+        lines.append(f"| {d['method']}-s{d['seed']} | {d['episodes']} | {d['env_steps']:,} | {d['updates']:,} | "
+                     f"{d['wall_s']:.0f} | {d['env_steps'] / d['wall_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def table2_md(overhead: dict) -> str:
+    med = overhead["ms"]
+    pc, pt = PAPER_TABLE_II["crar"], PAPER_TABLE_II["td3"]
+    total = sum(med[c] for c in TABLE_II_COLUMNS)
+    rows = ["| | " + " | ".join(TABLE_II_COLUMNS) + " |", "|---|" + "---|" * len(TABLE_II_COLUMNS),
+            "| ours, ms | " + " | ".join(f"{med[c]:.3f}" for c in TABLE_II_COLUMNS) + " |",
+            "| ours, % | " + " | ".join(f"{100 * med[c] / total:.2f}" for c in TABLE_II_COLUMNS) + " |",
+            "| paper CRAR, ms | " + " | ".join(f"{pc[c]:.2f}" for c in TABLE_II_COLUMNS) + " |",
+            "| paper TD3, ms | " + " | ".join(f"{pt[c]:.2f}" if c in pt else "—" for c in TABLE_II_COLUMNS) + " |"]
+    return "\n".join(rows) + (
+        f"\n\nRisk modules per control step (RC + RP + RMC): **{med['RC'] + med['RP'] + med['RMC']:.3f} ms**; "
+        f"one learner update (DT + PNT): **{med['DT'] + med['PNT']:.2f} ms**. Measured with "
+        f"{overhead['threads']} torch threads on {overhead['cpu']}, medians over {overhead['steps']} control steps "
+        f"and {overhead['updates']} updates, by the overhead stage after training and evaluation (1-minute load "
+        f"average just before: {overhead.get('load_before', float('nan')):.2f}). A TD3 run has the same AE and DT "
+        f"and none of RC, RP, RMC, PNT.")
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhead: dict,
+                 figures: dict[str, Path]) -> Path:
+    rel = {k: os.path.relpath(v, dest.parent) for k, v in figures.items()}
+    approx = [m for m in ("sesn", "o-td3") if m in profile.seeds]
+    parts = [
+        f"# Reproduction results (profile `{profile.name}`)",
+        "",
+        f"Generated by `crar reproduce --profile {profile.name}` from the runs in `{out}` on "
+        f"{_dt.date.today().isoformat()}, commit {_git_commit()}, {platform.machine()} with {os.cpu_count()} CPU "
+        f"cores. Every number below is read from the saved runs and evaluations; `crar reproduce` regenerates "
+        f"this file, the figures and the tables from them without retraining. Cells are **mean ± sample std over "
+        f"training seeds (paper's value)**; methods with one seed have no spread. ρ metrics are over successful "
+        f"episodes (docs/METRICS.md)."
+        + ("".join(f" {LABELS[m]} is a labelled approximation: {run_config(profile, m, 0).variant.approximation}."
+                   for m in approx)),
+        "",
+        "## Budget",
+        "",
+        budget_md(out, profile),
+        "",
+        "## Convergence on the training scene",
+        "",
+        convergence(out, profile),
+        "",
+        "## Table II: per-step overhead",
+        "",
+        table2_md(overhead),
+    ]
+    for table, title in (("III", "navigation results with different policies"), ("IV", "ablation study"),
+                         ("V", "results across crowd densities")):
+        scenes, _ = TABLES[table]
+        parts += ["", f"## Table {table}: {title}"]
+        for i, sc in enumerate(scenes):
+            if sc not in profile.eval_scenes:
+                continue
+            parts += ["", f"### ({'abc'[i]}) {SCENE_TITLES.get(sc, sc)}", "", table_md(results, profile, table, sc)]
+    parts += ["", "## Success rate of every run", "",
+              per_seed_sr(results, profile, profile.eval_scenes), "",
+              "ORCA: " + ", ".join(f"{sc} {results[(ORCA, sc)]['aggregate']['SR']:.2f}" for sc in profile.eval_scenes),
+              "", "## Figures", ""]
+    captions = {"fig4": "Fig. 4: local top view and risk-score heatmap with the corrected path's cells (seed-0 CRAR "
+                        "policy, test env 2, step 40)",
+                "fig6": "Fig. 6: training reward per episode, mean over seeds, min-max band",
+                "fig7": "Fig. 7: trajectories of every method in one episode of the 10-pedestrian / 20-obstacle scene",
+                "fig8": "Fig. 8: path curvature and safety distance over successful test episodes"}
+    for k in ("fig6", "fig7", "fig8", "fig4"):
+        if k in rel:
+            parts += [f"![{captions[k]}]({rel[k]})", "", f"*{captions[k]}.*", ""]
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text("\n".join(parts).rstrip() + "\n")
+    return dest

@@ -1,0 +1,116 @@
+"""`crar reproduce`: the whole pipeline on the tiny profile (real training, evaluation, figures),
+its resumability, and the seed statistics of the tables checked by hand."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from crar_common.reproduce.evaluate import ORCA, policy_id, result_path, run_checkpoint
+from crar_common.reproduce.paper import PAPER
+from crar_common.reproduce.pipeline import export_models, reproduce
+from crar_common.reproduce.profiles import FULL, PROFILES, TINY
+from crar_common.reproduce.report import seed_stats, table_md
+from crar_common.reproduce.train import run_config, run_dir, train_all
+from crar_common.training.checkpoint import CheckpointPolicy, read_meta
+from services.cli import app
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    report = out / "docs" / "results.md"
+    reproduce(TINY, out, report, progress=False)
+    return out, report
+
+
+def test_paper_tables_transcribed():
+    # spot checks against the paper's text: Table III(a) CRAR, Table IV(b) CRAR-D, Table V(c) ORCA
+    assert PAPER[("III", "test1")]["crar"] == [0.95, 0.05, 0.0, 50.32, 47.30, 1.23, 0.60]
+    assert PAPER[("IV", "test2")]["crar-d"] == [0.78, 0.22, 0.0, 72.88, 69.27, 0.88, 0.48]
+    assert PAPER[("V", "density10")]["orca"] == [0.32, 0.64, 0.04, 71.67, 49.17, 0.67, 0.71]
+    assert all(abs(sum(r[:3]) - 1.0) < 0.011 for t in PAPER.values() for r in t.values())  # SR+CR+TR = 1
+
+
+def test_full_profile_is_identical_across_methods():
+    cfgs = {m: run_config(FULL, m, 0) for m in FULL.methods}
+    trains = {c.train for c in cfgs.values()}
+    assert len(trains) == 1 and next(iter(trains)).episodes == 300
+    assert {c.env for c in cfgs.values()} == {cfgs["crar"].env}
+    # TD3-based methods share every TD3 value; DDPG differs only by TD3's three changes
+    assert cfgs["td3"].td3 == cfgs["crar"].td3 == cfgs["sesn"].td3
+    assert cfgs["ddpg"].td3.batch_size == cfgs["crar"].td3.batch_size and cfgs["ddpg"].td3.hidden == (256, 256)
+    assert {m for m, s in FULL.seeds.items() if len(s) >= 3} == {"crar", "td3", "ddpg"}
+
+
+def test_seed_stats_by_hand():
+    prof = replace(TINY, seeds={"crar": (0, 1)}, eval_scenes=("test1",))
+    agg = lambda sr, t: {"SR": sr, "CR": 1 - sr, "TR": 0.0, "rho_T": t, "rho_L": 10.0, "rho_D": 0.5,  # noqa: E731
+                         "rho_C": 0.2}
+    results = {("crar-s0", "test1"): {"aggregate": agg(0.5, 20.0)},
+               ("crar-s1", "test1"): {"aggregate": agg(0.7, float("nan"))},
+               (ORCA, "test1"): {"aggregate": agg(0.9, 30.0)}}
+    st = seed_stats(results, prof, "crar", "test1")
+    assert st["SR"][0] == pytest.approx(0.6) and st["SR"][1] == pytest.approx(math.sqrt(0.02)) and st["SR"][2] == 2
+    assert st["rho_T"][0] == 20.0 and math.isnan(st["rho_T"][1])  # a NaN seed (no success) is left out
+    md = table_md(results, prof, "III", "test1")
+    assert "| CRAR | 2 | 0.60 ± 0.14 (0.95) |" in md
+    assert "| ORCA | - | 0.90 (0.63) |" in md
+
+
+def test_tiny_pipeline_writes_tables_figures_and_evaluations(tiny_run):
+    out, report = tiny_run
+    text = report.read_text()
+    for heading in ("## Budget", "## Table II", "## Table III", "## Table IV", "## Table V", "## Figures"):
+        assert heading in text
+    assert "| CRAR | 2 |" in text and "(0.95)" in text  # our CRAR row beside the paper's SR
+    for fig in ("fig4_risk_map", "fig6_training_reward", "fig7_trajectories", "fig8_curvature_safety"):
+        f = report.parent / "figures" / "repro-tiny" / f"{fig}.png"
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
+        assert f"figures/repro-tiny/{fig}.png" in text
+    for m, s in TINY.jobs():
+        done = json.loads((run_dir(out, m, s) / "done.json").read_text())
+        assert done["episodes"] == TINY.episodes and done["config_hash"] == run_config(TINY, m, s).hash
+        for scene in TINY.eval_scenes:
+            d = json.loads(result_path(out, f"{m}-s{s}", scene).read_text())
+            assert len(d["episodes"]) == TINY.eval_episodes and d["seed"] == TINY.eval_seed
+            assert d["policy_id"] == policy_id(run_checkpoint(out, TINY, m, s))
+    overhead = json.loads((out / "overhead.json").read_text())
+    assert set(overhead["ms"]) == {"RC", "RP", "RMC", "AE", "DT", "PNT"} and all(v > 0 for v in overhead["ms"].values())
+
+
+def test_rerun_skips_done_work_and_resumes_an_unfinished_run(tiny_run):
+    out, report = tiny_run
+    evals = sorted((out / "eval").rglob("*.json"))
+    before = {p: p.stat().st_mtime_ns for p in evals}
+    (run_dir(out, "td3", 0) / "done.json").unlink()  # as if the session had stopped before it was written
+    train_all(TINY, out, progress=False)
+    done = json.loads((run_dir(out, "td3", 0) / "done.json").read_text())
+    assert done["resumed_from_episode"] == TINY.episodes and done["episodes"] == TINY.episodes
+    reproduce(TINY, out, report, stages=("eval",), progress=False)
+    assert {p: p.stat().st_mtime_ns for p in evals} == before  # same checkpoints: nothing re-evaluated
+
+
+def test_export_writes_inference_only_checkpoints(tiny_run, tmp_path):
+    out, _ = tiny_run
+    paths = export_models(TINY, out, tmp_path / "models", ("crar", "td3"))
+    assert [p.name for p in paths] == ["crar-s0", "td3-s0"]
+    for p in paths:
+        assert set(read_meta(p)["files"]) == {"weights.safetensors"}
+        pol = CheckpointPolicy(p)
+        assert pol.cfg.hash == run_config(TINY, p.name.split("-s")[0], 0).hash
+
+
+def test_cli_rejects_unknown_profile_and_stage(tmp_path):
+    r = CliRunner().invoke(app, ["reproduce", "--profile", "huge", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "unknown profile 'huge'" in r.output
+    r = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--stage", "plot", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "unknown stage 'plot'" in r.output
+    r = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--stage", "eval", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "train crar seed 0 first" in r.output
+    assert set(PROFILES) == {"full", "quick", "tiny"} and Path(tmp_path).exists()
