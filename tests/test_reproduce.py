@@ -114,3 +114,45 @@ def test_cli_rejects_unknown_profile_and_stage(tmp_path):
     r = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--stage", "eval", "--out", str(tmp_path)])
     assert r.exit_code == 2 and "train crar seed 0 first" in r.output
     assert set(PROFILES) == {"full", "quick", "tiny"} and Path(tmp_path).exists()
+
+
+def test_killing_reproduce_stops_its_runs_with_a_checkpoint(tmp_path):
+    """kill -9 of the reproduce process: its training workers notice, stop after the current step
+    and write a checkpoint, so the next `crar reproduce` continues from there."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "from dataclasses import replace\n"
+        "from pathlib import Path\n"
+        "from crar_common.reproduce.profiles import TINY\n"
+        "from crar_common.reproduce.train import train_all\n"
+        "p = replace(TINY, episodes=500, seeds={'td3': (0,)}, workers=1,\n"
+        "            train_overrides={**TINY.train_overrides, 'checkpoint_every': 1000})\n"
+        f"train_all(p, Path({str(tmp_path)!r}), progress=False)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    metrics = run_dir(tmp_path, "td3", 0) / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not metrics.exists() or metrics.read_text().count('"episode"') < 2):
+        time.sleep(0.5)
+    assert metrics.exists(), "the run never started"
+    children = [int(x) for x in subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True,
+                                                text=True).stdout.split()]
+    assert children
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and any(Path(f"/proc/{c}").exists() and
+                                              "zombie" not in Path(f"/proc/{c}/status").read_text()
+                                              for c in children):
+        time.sleep(0.5)
+    alive = [c for c in children if Path(f"/proc/{c}").exists()
+             and "zombie" not in Path(f"/proc/{c}/status").read_text()]
+    for c in alive:
+        os.kill(c, signal.SIGKILL)
+    assert not alive, "training workers outlived the reproduce process"
+    ckpts = sorted((run_dir(tmp_path, "td3", 0) / "checkpoints").glob("ckpt-*"))
+    assert ckpts and read_meta(ckpts[-1])["episode"] >= 2  # written on the way out, not periodically

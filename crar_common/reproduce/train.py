@@ -10,6 +10,9 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing as mp
+import os
+import signal
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -56,10 +59,24 @@ def episodes_done(out: Path, method: str, seed: int) -> int:
     return last
 
 
+def _stop_with_parent() -> None:
+    """If the reproduce process goes away (killed, not Ctrl-C), stop this run as Ctrl-C would:
+    after the current step, with a checkpoint."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(2.0)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def _train_one(profile: Profile, out: str, method: str, seed: int) -> dict:
     """Worker: train (or continue) one run to the profile's episode count."""
     from crar_common.training.local import LocalTrainer
 
+    _stop_with_parent()
     rd = run_dir(Path(out), method, seed)
     rd.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(filename=rd / "train.log", level=logging.INFO,
