@@ -78,6 +78,35 @@ def per_seed_sr(results: dict, profile: Profile, scenes: tuple[str, ...]) -> str
     return "\n".join(rows)
 
 
+def hit_kind(name: str | None) -> str:
+    """What a collision hit, from the entity name the env reports (`World.clearance`)."""
+    name = name or ""
+    if name.startswith("pedestrian"):
+        return "pedestrian"
+    if name.startswith("mover"):
+        return "moving obstacle"
+    if name.startswith("wall"):
+        return "wall"
+    return "static obstacle"
+
+
+HIT_KINDS = ("pedestrian", "moving obstacle", "static obstacle", "wall")
+
+
+def collisions_md(results: dict, profile: Profile, scenes: tuple[str, ...]) -> str:
+    """Collisions by what was hit, all seeds of a method pooled: where the crashes come from."""
+    rows = ["| method | scene | collisions | " + " | ".join(HIT_KINDS) + " |", "|---|---|---|" + "---|" * len(HIT_KINDS)]
+    for m in (ORCA, *profile.methods):
+        labels = [ORCA] if m == ORCA else [f"{m}-s{s}" for s in profile.seeds[m]]
+        for sc in scenes:
+            hits = [hit_kind(e.get("hit")) for lb in labels for e in results[(lb, sc)]["episodes"]
+                    if e["outcome"] == "collision"]
+            n = len(labels) * profile.eval_episodes
+            rows.append(f"| {LABELS[m]} | {sc} | {len(hits)} of {n} | "
+                        + " | ".join(str(hits.count(k)) for k in HIT_KINDS) + " |")
+    return "\n".join(rows)
+
+
 def convergence(out: Path, profile: Profile, level: float = 0.9) -> str:
     """First episode at which the 20-episode training success rate reaches `level`, per seed."""
     rows = [f"| method | episode where 20-episode training SR first >= {level:.1f}, per seed | final 20-episode "
@@ -117,15 +146,14 @@ def budget_md(out: Path, profile: Profile) -> str:
         + f"The tables evaluate the **{profile.checkpoint}** checkpoint of each run, on {profile.eval_episodes} "
           f"episodes per scene with test seed {profile.eval_seed}.",
         f"- Measured: {len(done)} runs, {steps:,} env steps, {wall / 3600:.2f} h of run time in all "
-        f"({wall / 3600 / profile.workers:.2f} h of wall time at {profile.workers} side by side), "
-        f"{steps / wall:.0f} env steps/s per run on average.",
+        f"(about {wall / 3600 / profile.workers:.2f} h of wall time at {profile.workers} side by side).",
         "",
-        "| run | episodes | env steps | learner updates | wall s | env steps/s |",
-        "|---|---|---|---|---|---|",
+        "| run | episodes | env steps | learner updates | wall s | env steps/s | resumed from episode |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for d in done:
+    for d in done:  # a resumed run's wall time and rate cover its last segment only
         lines.append(f"| {d['method']}-s{d['seed']} | {d['episodes']} | {d['env_steps']:,} | {d['updates']:,} | "
-                     f"{d['wall_s']:.0f} | {d['env_steps'] / d['wall_s']:.0f} |")
+                     f"{d['wall_s']:.0f} | {d['steps_per_s']:.0f} | {d['resumed_from_episode'] or '-'} |")
     return "\n".join(lines)
 
 
@@ -194,6 +222,8 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
     parts += ["", "## Success rate of every run", "",
               per_seed_sr(results, profile, profile.eval_scenes), "",
               "ORCA: " + ", ".join(f"{sc} {results[(ORCA, sc)]['aggregate']['SR']:.2f}" for sc in profile.eval_scenes),
+              "", "## Collisions by what was hit", "",
+              collisions_md(results, profile, tuple(sc for sc in ("test1", "test2") if sc in profile.eval_scenes)),
               "", "## Figures", ""]
     captions = {"fig4": "Fig. 4: local top view and risk-score heatmap with the corrected path's cells (seed-0 CRAR "
                         "policy, test env 2, step 40)",
