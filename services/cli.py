@@ -141,12 +141,13 @@ def reproduce_cmd(
     stage: Annotated[list[str] | None, typer.Option(help="train | eval | overhead | report (repeatable; default all)")] = None,
     remeasure: Annotated[bool, typer.Option(help="measure Table II again even if stored")] = False,
     export: Annotated[Path | None, typer.Option(help="also write each method's seed-0 policy here (e.g. models)")] = None,
+    archive_to: Annotated[Path | None, typer.Option("--archive", help="copy logs + evaluations (no checkpoints) here")] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
 ) -> None:
     """Train every method, evaluate on test env 1/2 and the density sweep, write Tables II-V and Figs. 4, 6-8."""
     import logging
 
-    from crar_common.reproduce.pipeline import STAGES, export_models, reproduce
+    from crar_common.reproduce.pipeline import STAGES, archive, export_models, reproduce
     from crar_common.reproduce.profiles import PROFILES
 
     name = "quick" if quick else profile
@@ -173,6 +174,8 @@ def reproduce_cmd(
 
         for p in export_models(prof, out, export, tuple(m for m in ALL_METHODS if m in prof.seeds)):
             typer.echo(f"exported {p}")
+    if archive_to is not None:
+        typer.echo(f"archived the report's inputs in {archive(prof, out, archive_to)}")
     if path is not None:
         typer.echo(f"wrote {path}")
 

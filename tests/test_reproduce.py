@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from crar_common.reproduce.evaluate import ORCA, policy_id, result_path, run_checkpoint
 from crar_common.reproduce.paper import PAPER
-from crar_common.reproduce.pipeline import export_models, reproduce
+from crar_common.reproduce.pipeline import archive, export_models, reproduce
 from crar_common.reproduce.profiles import FULL, PROFILES, TINY
 from crar_common.reproduce.report import seed_stats, table_md
 from crar_common.reproduce.train import run_config, run_dir, train_all
@@ -96,14 +96,25 @@ def test_rerun_skips_done_work_and_resumes_an_unfinished_run(tiny_run):
     assert {p: p.stat().st_mtime_ns for p in evals} == before  # same checkpoints: nothing re-evaluated
 
 
-def test_export_writes_inference_only_checkpoints(tiny_run, tmp_path):
-    out, _ = tiny_run
+def test_export_and_archive_rebuild_the_report_without_checkpoints(tiny_run, tmp_path):
+    out, report = tiny_run
     paths = export_models(TINY, out, tmp_path / "models", ("crar", "td3"))
     assert [p.name for p in paths] == ["crar-s0", "td3-s0"]
     for p in paths:
         assert set(read_meta(p)["files"]) == {"weights.safetensors"}
         pol = CheckpointPolicy(p)
         assert pol.cfg.hash == run_config(TINY, p.name.split("-s")[0], 0).hash
+    arch = archive(TINY, out, tmp_path / "archive")
+    assert not list(arch.rglob("*.safetensors")) and not list(arch.rglob("replay.npz"))
+    rebuilt = reproduce(TINY, arch, tmp_path / "rebuilt" / "results.md", stages=("report",), progress=False,
+                        models=tmp_path / "models")
+    # the tables and figure links are the same as those made from the full run directory
+    tables = lambda t: t.split("## Table III")[1]  # noqa: E731
+    assert tables(rebuilt.read_text()) == tables(report.read_text())
+    assert "| CRAR | never, never |" in rebuilt.read_text()
+    with pytest.raises(FileNotFoundError):  # without the exported policies the figures cannot be driven
+        reproduce(TINY, arch, tmp_path / "r3" / "results.md", stages=("report",), progress=False,
+                  models=tmp_path / "nowhere")
 
 
 def test_cli_rejects_unknown_profile_and_stage(tmp_path):

@@ -100,8 +100,19 @@ def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
 
 
 def load_results(out: Path, profile: Profile) -> dict[tuple[str, str], dict]:
-    """(label, scene) -> the stored evaluation JSON."""
-    res = {}
-    for _, label, scene in eval_jobs(out, profile):
-        res[(label, scene)] = json.loads(result_path(out, label, scene).read_text())
-    return res
+    """(label, scene) -> the stored evaluation JSON (needs no checkpoint: works on an archive)."""
+    labels = [ORCA] + [f"{m}-s{s}" for m, s in profile.jobs()]
+    return {(lb, sc): json.loads(result_path(out, lb, sc).read_text()) for sc in profile.eval_scenes for lb in labels}
+
+
+def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: Path = Path("models")) -> str:
+    """The checkpoint to drive for a figure: the run's own, else the exported copy in `models/`
+    (an archive of a reproduction keeps no checkpoints), checked to be the same weights."""
+    try:
+        return str(run_checkpoint(out, profile, method, seed))
+    except FileNotFoundError:
+        exported = models / f"{method}-s{seed}"
+        want = json.loads(result_path(out, f"{method}-s{seed}", profile.eval_scenes[0]).read_text())["policy_id"]
+        if (exported / "meta.json").exists() and policy_id(exported) == want:
+            return str(exported)
+        raise

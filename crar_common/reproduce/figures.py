@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from crar_common.reproduce.evaluate import ORCA, run_checkpoint  # noqa: E402
+from crar_common.reproduce.evaluate import ORCA, figure_policy  # noqa: E402
 from crar_common.reproduce.profiles import Profile  # noqa: E402
 from crar_common.reproduce.train import run_dir  # noqa: E402
 
@@ -65,7 +65,7 @@ def figure6(out: Path, profile: Profile, dest: Path, window: int = 20) -> Path:
     return _save(fig, dest)
 
 
-def figure7(out: Path, profile: Profile, dest: Path) -> Path:
+def figure7(out: Path, profile: Profile, dest: Path, models: Path = Path("models")) -> Path:
     """Trajectories of every method (seed 0 run) and ORCA in one episode of a 10-pedestrian scene."""
     from crar_common.env.nav_env import NavEnv
     from crar_common.env.scene import episode_seed, load_scene
@@ -74,7 +74,7 @@ def figure7(out: Path, profile: Profile, dest: Path) -> Path:
 
     scene = load_scene(profile.trajectory_scene)
     seed = episode_seed(profile.eval_seed, profile.trajectory_index)
-    runs = [(ORCA, ORCA)] + [(m, str(run_checkpoint(out, profile, m, profile.seeds[m][0]))) for m in profile.methods]
+    runs = [(ORCA, ORCA)] + [(m, figure_policy(out, profile, m, profile.seeds[m][0], models)) for m in profile.methods]
     sx, sy = scene.size
     fig, ax = plt.subplots(figsize=(8, 8 * sy / sx * 0.85 + 0.8), dpi=110)
     spec = None
@@ -122,9 +122,9 @@ def figure8(results: dict[tuple[str, str], dict], profile: Profile, dest: Path, 
     return _save(fig, dest)
 
 
-def figure4(out: Path, profile: Profile, dest: Path) -> Path:
+def figure4(out: Path, profile: Profile, dest: Path, models: Path = Path("models")) -> Path:
     """Risk heatmap with the corrected path, driven by the seed-0 CRAR policy in test env 2."""
     from crar_common.risk_map import render_risk_map
 
-    policy = str(run_checkpoint(out, profile, "crar", profile.seeds["crar"][0]))
+    policy = figure_policy(out, profile, "crar", profile.seeds["crar"][0], models)
     return render_risk_map(dest, "test2", profile.eval_seed, 0, 40, policy)

@@ -64,8 +64,32 @@ def export_models(profile: Profile, out: Path, dest: Path, methods: tuple[str, .
     return written
 
 
+def archive(profile: Profile, out: Path, dest: Path) -> Path:
+    """Copy what the report is made from (training logs, run summaries, evaluation JSONs, Table II),
+    without checkpoints or replay, so that `crar reproduce --stage report --out <dest>` rebuilds
+    the tables and figures on a fresh clone (figures drive the exported `models/<method>-s0`)."""
+    import shutil
+
+    from crar_common.reproduce.evaluate import ORCA, result_path
+    from crar_common.reproduce.train import run_dir
+
+    for m, s in profile.jobs():
+        for name in ("metrics.jsonl", "done.json", "config.json"):
+            src = run_dir(out, m, s) / name
+            (run_dir(dest, m, s)).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, run_dir(dest, m, s) / name)
+    for label in [ORCA] + [f"{m}-s{s}" for m, s in profile.jobs()]:
+        for sc in profile.eval_scenes:
+            target = result_path(dest, label, sc)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(result_path(out, label, sc), target)
+    shutil.copy2(out / "overhead.json", dest / "overhead.json")
+    return dest
+
+
 def reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...] = STAGES, progress: bool = True,
-              remeasure: bool = False) -> Path | None:
+              remeasure: bool = False, models: Path = Path("models")) -> Path | None:
+    """Run the stages; `models` is where figures find exported policies when `out` is an archive."""
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if "train" in stages:
@@ -81,11 +105,11 @@ def reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...]
     results = load_results(out, profile)
     fig_dir = report.parent / "figures" / f"repro-{profile.name}"
     figs = {"fig6": figure6(out, profile, fig_dir / "fig6_training_reward.png"),
-            "fig7": figure7(out, profile, fig_dir / "fig7_trajectories.png"),
+            "fig7": figure7(out, profile, fig_dir / "fig7_trajectories.png", models),
             "fig8": figure8(results, profile, fig_dir / "fig8_curvature_safety.png",
                             "test2" if "test2" in profile.eval_scenes else profile.eval_scenes[-1])}
     if "crar" in profile.seeds:
-        figs["fig4"] = figure4(out, profile, fig_dir / "fig4_risk_map.png")
+        figs["fig4"] = figure4(out, profile, fig_dir / "fig4_risk_map.png", models)
     path = write_report(report, out, profile, results, overhead, figs)
     log.info("wrote %s after %.0f s", path, time.perf_counter() - t0)
     return path
