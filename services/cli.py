@@ -105,7 +105,13 @@ def train_cmd(
     except ValueError as e:
         raise typer.BadParameter(str(e), param_hint="--variant") from e
     run_dir = run_dir or Path("runs") / f"{variant}-s{seed}"
-    trainer = LocalTrainer(cfg, run_dir, resume=resume, save_replay=save_replay, progress=not no_progress)
+    from crar_common.training.dirlock import DirLockedError
+
+    try:
+        trainer = LocalTrainer(cfg, run_dir, resume=resume, save_replay=save_replay, progress=not no_progress)
+    except (DirLockedError, ValueError) as e:  # another trainer on run-dir, or a checkpoint of other settings
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
     try:
         summary = trainer.run()
     except KeyboardInterrupt:
@@ -166,7 +172,7 @@ def reproduce_cmd(
     except KeyboardInterrupt:
         typer.echo(f"stopped; run the same command again to continue from {out}")
         raise typer.Exit(130) from None
-    except FileNotFoundError as e:
+    except (FileNotFoundError, RuntimeError) as e:  # a missing run, or the out dir locked by another reproduce
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from None
     if export is not None:

@@ -197,3 +197,20 @@ def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
     assert "resume with" in out
     found = ckpt.latest_valid(tmp_path / "checkpoints")
     assert found is not None and ckpt.read_meta(found)["variant"] == "td3"
+
+
+def test_two_trainers_never_share_a_run_dir(tmp_path):
+    """A second trainer (or `crar reproduce`) on a run directory in use is refused with the holder's
+    pid; once the first closes, the directory is free again."""
+    import os
+
+    from crar_common.training.dirlock import DirLock, DirLockedError
+
+    cfg = tiny_config("td3", episodes=1)
+    first = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    with pytest.raises(DirLockedError, match=f"pid {os.getpid()}"):
+        LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False)
+    first.close()
+    LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False).close()
+    with DirLock(tmp_path / "repro", "crar reproduce"), pytest.raises(DirLockedError, match="crar reproduce"):
+        DirLock(tmp_path / "repro", "crar reproduce").acquire()

@@ -23,6 +23,7 @@ from crar_common.reproduce.profiles import Profile
 from crar_common.reproduce.report import write_report
 from crar_common.reproduce.train import train_all
 from crar_common.training import checkpoint as ckpt
+from crar_common.training.dirlock import DirLock
 
 log = logging.getLogger(__name__)
 STAGES = ("train", "eval", "overhead", "report")
@@ -90,7 +91,12 @@ def archive(profile: Profile, out: Path, dest: Path) -> Path:
 def reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...] = STAGES, progress: bool = True,
               remeasure: bool = False, models: Path = Path("models")) -> Path | None:
     """Run the stages; `models` is where figures find exported policies when `out` is an archive."""
-    out.mkdir(parents=True, exist_ok=True)
+    with DirLock(out, "crar reproduce"):
+        return _reproduce(profile, out, report, stages, progress, remeasure, models)
+
+
+def _reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...], progress: bool, remeasure: bool,
+               models: Path) -> Path | None:
     t0 = time.perf_counter()
     if "train" in stages:
         train_all(profile, out, progress)

@@ -27,6 +27,7 @@ from crar_common.evaluation import evaluate
 from crar_common.replay.memory import ReplayBuffer, RiskLabeler
 from crar_common.run_config import CRARConfig
 from crar_common.training import checkpoint as ckpt
+from crar_common.training.dirlock import DirLock
 from crar_common.training.learner import CRARLearner
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,7 @@ class LocalTrainer:
         self.cfg = cfg
         t = cfg.train
         self.run_dir = Path(run_dir)
+        self._lock = DirLock(self.run_dir, "trainer").acquire()  # before reading checkpoints
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.save_replay = save_replay
         self.progress = progress
@@ -78,7 +80,12 @@ class LocalTrainer:
         self.corrected_steps = 0
         self._metrics: dict[str, float] = {}
         if resume:
-            self._resume()
+            try:
+                self._resume()
+            except BaseException:  # e.g. a checkpoint of other settings: leave the directory to others
+                self.env.close()
+                self._lock.release()
+                raise
         self._sync_policy()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
@@ -300,3 +307,4 @@ class LocalTrainer:
         self._jsonl.close()
         if self._tb is not None:
             self._tb.close()
+        self._lock.release()
