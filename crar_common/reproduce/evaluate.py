@@ -70,8 +70,8 @@ def _eval_one(policy: str, label: str, scene: str, episodes: int, seed: int, out
 
 def eval_jobs(out: Path, profile: Profile) -> list[tuple[str, str, str]]:
     """(policy, label, scene) for every run of the profile and ORCA."""
-    refs = [(ORCA, ORCA)] + [(str(run_checkpoint(out, profile, m, s)), f"{m}-s{s}") for m, s in profile.jobs()]
-    return [(p, label, sc) for sc in profile.eval_scenes for p, label in refs]
+    refs = [(ORCA, ORCA, ORCA)] + [(str(run_checkpoint(out, profile, m, s)), f"{m}-s{s}", m) for m, s in profile.jobs()]
+    return [(p, label, sc) for sc in profile.eval_scenes for p, label, m in refs if sc in profile.scenes_for(m)]
 
 
 def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
@@ -101,8 +101,9 @@ def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
 
 def load_results(out: Path, profile: Profile) -> dict[tuple[str, str], dict]:
     """(label, scene) -> the stored evaluation JSON (needs no checkpoint: works on an archive)."""
-    labels = [ORCA] + [f"{m}-s{s}" for m, s in profile.jobs()]
-    return {(lb, sc): json.loads(result_path(out, lb, sc).read_text()) for sc in profile.eval_scenes for lb in labels}
+    labels = [(ORCA, ORCA)] + [(f"{m}-s{s}", m) for m, s in profile.jobs()]
+    return {(lb, sc): json.loads(result_path(out, lb, sc).read_text())
+            for sc in profile.eval_scenes for lb, m in labels if sc in profile.scenes_for(m)}
 
 
 def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: Path = Path("models")) -> str:

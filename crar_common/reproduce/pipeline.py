@@ -79,8 +79,8 @@ def archive(profile: Profile, out: Path, dest: Path) -> Path:
             src = run_dir(out, m, s) / name
             (run_dir(dest, m, s)).mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, run_dir(dest, m, s) / name)
-    for label in [ORCA] + [f"{m}-s{s}" for m, s in profile.jobs()]:
-        for sc in profile.eval_scenes:
+    for label, m in [(ORCA, ORCA)] + [(f"{m}-s{s}", m) for m, s in profile.jobs()]:
+        for sc in profile.scenes_for(m):
             target = result_path(dest, label, sc)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(result_path(out, label, sc), target)

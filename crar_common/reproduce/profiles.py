@@ -29,6 +29,8 @@ class Profile:
     eval_episodes: int = 100
     eval_seed: int = 0
     eval_scenes: tuple[str, ...] = EVAL_SCENES
+    # the ablations are evaluated where the paper reports them (Table IV: test env 1 and 2)
+    ablation_scenes: tuple[str, ...] = ("test1", "test2")
     checkpoint: str = "last"  # which checkpoint of a run the tables evaluate: last | best
     # Table II
     overhead_steps: int = 2000
@@ -43,6 +45,11 @@ class Profile:
         jobs = [(m, s) for m, seeds in self.seeds.items() for s in seeds]
         slow = {"crar", "crar-rc", "crar-rs", "crar-sc", "crar-d"}
         return sorted(jobs, key=lambda j: (j[0] not in slow, j[1], ALL_METHODS.index(j[0])))
+
+    def scenes_for(self, method: str) -> tuple[str, ...]:
+        if method in ABLATIONS:
+            return tuple(sc for sc in self.eval_scenes if sc in self.ablation_scenes)
+        return self.eval_scenes
 
     @property
     def methods(self) -> tuple[str, ...]:

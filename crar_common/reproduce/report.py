@@ -73,7 +73,7 @@ def per_seed_sr(results: dict, profile: Profile, scenes: tuple[str, ...]) -> str
     rows = ["| method | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
     for m in profile.methods:
         cells = [", ".join(f"{results[(f'{m}-s{s}', sc)]['aggregate']['SR']:.2f}" for s in profile.seeds[m])
-                 for sc in scenes]
+                 if sc in profile.scenes_for(m) else "not evaluated" for sc in scenes]
         rows.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
