@@ -70,6 +70,7 @@ FULL = Profile(
     episodes=300,
     seeds=_seeds((0, 1, 2), (0,)),
     train_overrides={"torch_threads": 1, "eval_every": 25, "eval_episodes": 10, "checkpoint_every": 25},
+    ablation_scenes=EVAL_SCENES,  # issue 7: every trained policy on the density sweep too
 )
 
 QUICK = Profile(
