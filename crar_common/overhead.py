@@ -36,8 +36,9 @@ def _timed(fn, reps: int) -> float:
 
 def measure_overhead(steps: int = 2000, updates: int = 50, threads: int | None = None) -> dict[str, float]:
     """Median milliseconds of each Table II column, measured on this machine."""
+    from crar_common.acting.observation import SensorInput
+    from crar_common.acting.params import ActingParams
     from crar_common.agent import CRARAgent
-    from crar_common.agents.policy import InferencePolicy
     from crar_common.baselines import GoalSeekPolicy
     from crar_common.env.nav_env import NavEnv
     from crar_common.replay.memory import ReplayBuffer
@@ -59,28 +60,26 @@ def measure_overhead(steps: int = 2000, updates: int = 50, threads: int | None =
     pol.reset(env)
     frames = []
     for _ in range(steps):
-        frames.append((obs.copy(), info["scan"].copy(), info["goal_bearing"], info["velocity"]))
+        frames.append((SensorInput.from_info(info), info["scan"].copy(), info["goal_bearing"], info["velocity"]))
         obs, _, term, trunc, info = env.step(pol.act(obs, info))
         if term or trunc:
             obs, info = env.reset()
             pol.reset(env)
     learner = CRARLearner(cfg)
-    policy = InferencePolicy(cfg.td3, cfg.predictor, cfg.env.robot)
-    policy.load_state_dict(learner.weights())
-    agent = CRARAgent(cfg, policy)
+    agent = CRARAgent(ActingParams.from_weights(cfg, learner.weights()))
     rc, rp, rmc, ae = [], [], [], []
     env.reset(seed=2)
     for k, (o, scan, phi, (v, w)) in enumerate(frames):
         t0 = time.perf_counter()
         compute_real_risk_norm(scan, cfg.risk)  # eq. (5)-(7)
         t1 = time.perf_counter()
-        filled = agent.observe(o, scan, phi)  # includes RC again + RP
+        filled = agent.observe(o)  # includes RC again + RP
         t2 = time.perf_counter()
         score = compute_score_grid(scan, phi, cfg.risk)  # eq. (8)-(10)
         cols, _ = min_score_path(score, cfg.risk.max_jump, cfg.risk.j_r, cfg.risk.tie_tol)  # eq. (11)-(12)
         corrected_action(cols, v, w, cfg.risk)  # eq. (15)-(19)
         t3 = time.perf_counter()
-        a = agent.policy.act(filled.obs)
+        a = agent.act(filled, correct=False).action
         _, _, term, trunc, _ = env.step(a)
         t4 = time.perf_counter()
         if term or trunc:

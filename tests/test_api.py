@@ -19,16 +19,17 @@ import pytest
 import torch
 import uvicorn
 
+from crar_common.acting import ActingParams, SensorInput, build_observation
 from crar_common.agent import CRARAgent
+from crar_common.agents.kernels import BatchRiskPredictor, NumpyPolicy
 from crar_common.agents.policy import InferencePolicy
 from crar_common.env.nav_env import NavEnv
-from crar_common.run_config import CRARConfig
+from crar_common.run_config import CRARConfig, make_config
 from crar_common.training import checkpoint as ckpt
 from crar_common.training.local import LocalTrainer
 from crar_common.transport.keys import Keys
 from crar_common.transport.weights import RedisWeightStore
 from services.api.app import create_app
-from services.api.model import BatchRiskPredictor, NumpyPolicy
 from services.api.settings import APISettings, build_settings
 from tests.redis_server import free_port
 from tests.test_training import tiny_config
@@ -59,7 +60,7 @@ def trusted_ckpt(run_dir, tmp_path_factory) -> Path:
     shutil.copytree(run_dir / "checkpoints" / "ckpt-000002", dst)
     meta = json.loads((dst / "meta.json").read_text())
     meta["trusted"] = [True, True, False]
-    meta["config"]["risk"]["k_risk"] = 0.12
+    meta["config"]["risk"]["k_risk"] = 0.08
     (dst / "meta.json").write_text(json.dumps(meta))
     return dst
 
@@ -98,15 +99,36 @@ def server(run_dir):
         yield srv
 
 
+class _TorchPolicy:
+    """The torch PolicyNet behind the kernel interface: an independent reference for the NumPy
+    kernels the API and evaluation run."""
+
+    def __init__(self, net):
+        self.net = net
+
+    def __call__(self, obs):
+        with torch.inference_mode():
+            return self.net(torch.from_numpy(np.asarray(obs, np.float32))).numpy()
+
+
+class _TorchPredictor:
+    def __init__(self, net):
+        self.net = net
+
+    def batch(self, scans, feats):
+        with torch.inference_mode():
+            return self.net(torch.from_numpy(scans), torch.from_numpy(feats)).clamp(0, 1).numpy()
+
+
 def reference_agent(path: Path) -> CRARAgent:
-    """The acting function exactly as evaluation builds it from a checkpoint."""
+    """The acting core on the checkpoint's torch networks (not the API's NumPy kernels)."""
     meta = ckpt.read_meta(path)
     cfg = CRARConfig.from_dict(meta["config"])
     pol = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
     pol.load_state_dict(ckpt.load_weights(path))
-    agent = CRARAgent(cfg, pol)
-    agent.set_trusted(meta["trusted"])
-    return agent
+    params = ActingParams(cfg, _TorchPolicy(pol.net), _TorchPredictor(pol.predictor) if pol.predictor else None,
+                          tuple(meta["trusted"]), cfg.env.rho_max)
+    return CRARAgent(params)
 
 
 def scan_at(k: int, near: float = 0.6) -> list[float]:
@@ -120,6 +142,21 @@ def scan_at(k: int, near: float = 0.6) -> list[float]:
 def body(robot: str, k: int = 0, **extra) -> dict:
     return {"robot_id": robot, "scan": scan_at(k), "goal": {"distance": 6.0, "angle": 0.4},
             "velocity": {"v": 0.5, "omega": 0.1}, **extra}
+
+
+def sensor(scan) -> SensorInput:
+    """What body() sends: goal 6 m at 0.4 rad, moving at (0.5 m/s, 0.1 rad/s)."""
+    return SensorInput(np.asarray(scan, np.float32), 6.0, 0.4, 0.5, 0.1)
+
+
+def test_observation_builder_matches_the_layout_written_out():
+    cfg = make_config("crar")
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        scan = rng.uniform(0.0, 5.0, 180).astype(np.float32)
+        rho, phi, v, om = rng.uniform(0, 80), rng.uniform(-3, 3), rng.uniform(0, 2), rng.uniform(-2, 2)
+        got = build_observation(SensorInput(scan, rho, phi, v, om), cfg.env.robot, cfg.env.rho_max)
+        np.testing.assert_array_equal(got, obs_for(scan, cfg.env.rho_max, rho, phi, v, om, cfg))
 
 
 def obs_for(scan, rho_max: float, rho: float, phi: float, v: float, omega: float, cfg: CRARConfig) -> np.ndarray:
@@ -238,7 +275,7 @@ def test_robot_loop_equals_the_acting_function(trusted_ckpt):
                 ref_a.reset()
                 ref_b.reset()
             for ref, g, corr in ((ref_a, got, False), (ref_b, got_b, True)):
-                o = ref.observe(obs, info["scan"], info["goal_bearing"])
+                o = ref.observe(SensorInput.from_info(info))
                 res = ref.act(o, correct=corr)
                 assert g["corrected"] == res.corrected and g["correction_requested"] == corr
                 np.testing.assert_allclose([g["v"], g["omega"]], res.action, atol=TOL)
@@ -257,13 +294,12 @@ def test_robot_loop_equals_the_acting_function(trusted_ckpt):
 
 def test_explicit_scan_stack_and_batch_equal_the_agent(trusted_ckpt):
     agent = reference_agent(trusted_ckpt)
-    cfg = agent.cfg
     three = [scan_at(0, 0.4), scan_at(2, 0.5), scan_at(4, 0.9)]
     with LiveServer(checkpoint=trusted_ckpt, api_token=TOKEN) as srv:
-        rho_max = srv.client.get("/model").json()["rho_max"]
+        assert srv.client.get("/model").json()["rho_max"] == pytest.approx(agent.params.rho_max)
         got = srv.client.post("/act", headers=AUTH, json={**body("stack"), "scan": None, "scans": three}).json()
         for s in three:  # a fresh agent fed t-2, t-1, t holds the same stack
-            o = agent.observe(obs_for(s, rho_max, 6.0, 0.4, 0.5, 0.1, cfg), s, 0.4)
+            o = agent.observe(sensor(s))
         res = agent.act(o, correct=False)
         np.testing.assert_allclose([got["v"], got["omega"]], res.action, atol=TOL)
         np.testing.assert_allclose(got["predicted_risk"], o.predicted, atol=TOL)
@@ -275,7 +311,7 @@ def test_explicit_scan_stack_and_batch_equal_the_agent(trusted_ckpt):
             assert [r["robot_id"] for r in out] == list(refs)
             for req, r in zip(reqs, out, strict=True):
                 ref = refs[req["robot_id"]]
-                o = ref.observe(obs_for(req["scan"], rho_max, 6.0, 0.4, 0.5, 0.1, cfg), req["scan"], 0.4)
+                o = ref.observe(sensor(req["scan"]))
                 res = ref.act(o, correct=req["correct"])
                 np.testing.assert_allclose([r["v"], r["omega"]], res.action, atol=TOL)
                 np.testing.assert_allclose(r["predicted_risk"], o.predicted, atol=TOL)
@@ -306,7 +342,7 @@ def test_same_robot_twice_in_one_batch_is_stepped_in_order(trusted_ckpt):
     ref_x, ref_y = reference_agent(trusted_ckpt), reference_agent(trusted_ckpt)
     for ref, got, k in ((ref_x, a, 0), (ref_x, b, 3), (ref_y, c, 1)):
         s = scan_at(k)
-        o = ref.observe(obs_for(s, model.rho_max, 6.0, 0.4, 0.5, 0.1, ref.cfg), s, 0.4)
+        o = ref.observe(sensor(s))
         res = ref.act(o, correct=True)
         np.testing.assert_allclose([got.v, got.omega], res.action, atol=TOL)
         np.testing.assert_allclose(got.predicted, o.predicted, atol=TOL)
@@ -333,7 +369,7 @@ def test_activating_another_config_starts_robots_afresh(run_dir, tmp_path):
         got = c.post("/act", json=body("r", 1), headers=AUTH).json()
     ref = reference_agent(mixed / "ckpt-000001")
     s = scan_at(1)
-    o = ref.observe(obs_for(s, m["rho_max"], 6.0, 0.4, 0.5, 0.1, ref.cfg), s, 0.4)
+    o = ref.observe(sensor(s))
     res = ref.act(o, correct=False)
     assert got["predicted_risk"] == [0.0, 0.0, 0.0] and got["model_id"] == "ckpt-000001"
     np.testing.assert_allclose([got["v"], got["omega"]], res.action, atol=TOL)

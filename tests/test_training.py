@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from crar_common.acting import ActingParams, SensorInput
 from crar_common.agent import CRARAgent
 from crar_common.agents.policy import InferencePolicy
 from crar_common.config import EnvConfig, EpisodeConfig
@@ -34,9 +35,15 @@ def tiny_config(variant: str = "crar", **train) -> CRARConfig:
     return dataclasses.replace(base, td3=td3, predictor=pred, env=env)
 
 
-def policy_for(cfg: CRARConfig) -> InferencePolicy:
+def policy_for(cfg: CRARConfig) -> ActingParams:
     torch.manual_seed(0)
-    return InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
+    pol = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
+    return ActingParams.from_policy(cfg, pol)
+
+
+def at_rest(scan) -> SensorInput:
+    """A robot standing still on its goal (rho = phi = v = omega = 0) seeing ``scan``."""
+    return SensorInput(scan, 0.0, 0.0, 0.0, 0.0)
 
 
 def wall_scan(dist: float) -> np.ndarray:
@@ -71,9 +78,9 @@ def test_config_round_trips_through_json():
 @pytest.mark.parametrize("mode,expected", [("none", 0.0), ("instantaneous", None)])
 def test_observe_fills_the_risk_slot(mode, expected):
     cfg = make_config("crar-rc" if mode == "none" else "crar-sc")
-    agent = CRARAgent(cfg, policy_for(cfg))
+    agent = CRARAgent(policy_for(cfg))
     scan = wall_scan(0.5)
-    o = agent.observe(np.zeros(35, np.float32), scan)
+    o = agent.observe(at_rest(scan))
     from crar_common.risk import compute_real_risk_norm
 
     want = compute_real_risk_norm(scan, cfg.risk) if expected is None else expected
@@ -84,8 +91,8 @@ def test_observe_fills_the_risk_slot(mode, expected):
 
 def test_correction_fires_on_high_risk_and_k_eta_counts_agreement():
     cfg = make_config("crar")
-    agent = CRARAgent(cfg, policy_for(cfg))
-    o = agent.observe(np.zeros(35, np.float32), wall_scan(0.3))  # wall 0.3 m ahead: risk' well over k_risk
+    agent = CRARAgent(policy_for(cfg))
+    o = agent.observe(at_rest(wall_scan(0.3)))  # wall 0.3 m ahead: risk' well over k_risk
     assert o.risk_now >= cfg.risk.k_risk
     res = agent.act(o)
     assert res.corrected and res.gate.sigma == 0  # no horizon trusted yet: the current risk triggered
@@ -94,28 +101,28 @@ def test_correction_fires_on_high_risk_and_k_eta_counts_agreement():
     # feed the policy's action = a* back as the proposal: eq. (14) counts it as agreement
     k0 = agent.corrector.k_eta
     a_star = res.action
-    o2 = agent.observe(np.zeros(35, np.float32), wall_scan(0.3))
+    o2 = agent.observe(at_rest(wall_scan(0.3)))
     res2 = agent.act(o2, a_n=np.array([a_star[0] - 1.0, a_star[1] / 2.0], np.float32))
     assert res2.gate.agreed == (abs(res2.gate.omega_star - a_star[1]) <= cfg.risk.k_omega
                                 and abs(res2.gate.v_star - a_star[0]) <= cfg.risk.k_nu)
     assert agent.corrector.k_eta == (k0 + 1 if res2.gate.agreed else 0)
     # a free scan does not trigger
-    o3 = agent.observe(np.zeros(35, np.float32), np.full(180, 3.5, np.float32))
+    o3 = agent.observe(at_rest(np.full(180, 3.5, np.float32)))
     assert not agent.act(o3).corrected
 
 
 def test_baseline_variants_never_correct_or_penalise():
     cfg = make_config("td3")
-    agent = CRARAgent(cfg, policy_for(cfg))
+    agent = CRARAgent(policy_for(cfg))
     for _ in range(5):
-        res = agent.act(agent.observe(np.zeros(35, np.float32), wall_scan(0.3)))
+        res = agent.act(agent.observe(at_rest(wall_scan(0.3))))
         assert not res.corrected and res.risk_penalty == 0.0
 
 
 def test_risk_reward_after_t_cons_steps():
     cfg = make_config("crar-rs")  # risk reward on, correction off
-    agent = CRARAgent(cfg, policy_for(cfg))
-    pens = [agent.act(agent.observe(np.zeros(35, np.float32), wall_scan(0.3))).risk_penalty for _ in range(4)]
+    agent = CRARAgent(policy_for(cfg))
+    pens = [agent.act(agent.observe(at_rest(wall_scan(0.3)))).risk_penalty for _ in range(4)]
     # t_cons = 3: steps 1, 2 no penalty; steps 3, 4 -e^{-0} r_risk = -5 (sigma 0: real risk)
     assert pens == [0.0, 0.0, -5.0, -5.0]
 

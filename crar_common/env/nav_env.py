@@ -1,12 +1,7 @@
 """Gymnasium environment: a differential-drive robot with a 180-beam LiDAR in a scene.
 
-Observation (eq. 20-26), float32[35]:
-    [0:30]  LiDAR sectors, eq. (3) averaged over n_alpha = 6 beams, / l_max      in [0, 1]
-    [30]    rho'   = distance to goal / rho_max (eq. 20, 22; EnvConfig.rho_max)  in [0, 1]
-    [31]    phi'   = bearing of the goal / pi (eq. 21, 23; + = counter-clockwise) in [-1, 1]
-    [32]    v'     = last applied v / v_max (eq. 24)                             in [0, 1]
-    [33]    omega' = last applied omega / omega_max (eq. 24)                     in [-1, 1]
-    [34]    risk'  (eq. 25): 0 here; the risk module (crar_common.risk) fills it in [0, 1]
+Observation (eq. 20-26): float32[35], built by ``crar_common.acting.observation`` from the robot's
+raw sensor data (``NavEnv.sensor()``), risk' = 0 (the acting core fills it).
 Action: float32[2] = (v in [0, v_max] m/s, omega in [-omega_max, omega_max] rad/s); clipped.
 """
 
@@ -18,41 +13,25 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from crar_common.acting.observation import (
+    OMEGA,
+    PHI,
+    SensorInput,
+    build_observation,
+    goal_polar,
+    lidar_sectors,
+    obs_dim,
+    robot_features,
+    slot,
+)
 from crar_common.config import EnvConfig
 from crar_common.env import geometry
 from crar_common.env.reward import RewardInputs, compute_reward
 from crar_common.env.scene import EpisodeSpec, Scene, load_scene, sample_episode
 from crar_common.env.world import World
 
-OBS_DIM = 35
-RISK_INDEX = 34
-
-
-def lidar_sectors(scan: np.ndarray, n_alpha: int, l_max: float) -> np.ndarray:
-    """eq. (3): mean of each run of n_alpha consecutive beams, capped at l_max. float[N_l/n_alpha]."""
-    return np.minimum(l_max, scan.reshape(-1, n_alpha).mean(axis=1))
-
-
-def goal_polar(x: float, y: float, yaw: float, goal: tuple[float, float]) -> tuple[float, float]:
-    """(rho, phi) of eq. (20)-(21): distance and signed bearing (+ = counter-clockwise) of the goal."""
-    dx, dy = goal[0] - x, goal[1] - y
-    return math.hypot(dx, dy), geometry.wrap_angle(math.atan2(dy, dx) - yaw)
-
-
-_BEAM_BEARINGS = {}
-
-
-def robot_features(obs: np.ndarray, scan: np.ndarray, l_max: float) -> np.ndarray:
-    """The six features of the predictor's robot branch (Sec. IV-A), float32[6], from an
-    observation and its raw scan: v', omega', rho', phi', nearest range / l_max, bearing of the
-    nearest beam / pi (+ = counter-clockwise)."""
-    n = len(scan)
-    if n not in _BEAM_BEARINGS:
-        ang = np.arange(n) * (2.0 * math.pi / n)
-        _BEAM_BEARINGS[n] = (ang + math.pi) % (2.0 * math.pi) - math.pi
-    k = int(np.argmin(scan))
-    return np.array([obs[32], obs[33], obs[30], obs[31], scan[k] / l_max, _BEAM_BEARINGS[n][k] / math.pi],
-                    dtype=np.float32)
+# the observation's layout and builder live in crar_common.acting.observation (one place)
+__all__ = ["NavEnv", "goal_polar", "lidar_sectors", "robot_features"]
 
 
 class NavEnv(gym.Env):
@@ -62,9 +41,10 @@ class NavEnv(gym.Env):
         self.cfg = config or EnvConfig()
         self.scene = load_scene(scene) if isinstance(scene, str) else scene
         r = self.cfg.robot
-        low = np.zeros(OBS_DIM, dtype=np.float32)
-        low[31] = low[33] = -1.0
-        self.observation_space = gym.spaces.Box(low=low, high=np.ones(OBS_DIM, dtype=np.float32), dtype=np.float32)
+        n_obs = obs_dim(r)
+        low = np.zeros(n_obs, dtype=np.float32)
+        low[slot(PHI, r)] = low[slot(OMEGA, r)] = -1.0
+        self.observation_space = gym.spaces.Box(low=low, high=np.ones(n_obs, dtype=np.float32), dtype=np.float32)
         self.action_space = gym.spaces.Box(low=np.array([0.0, -r.omega_max], dtype=np.float32),
                                            high=np.array([r.v_max, r.omega_max], dtype=np.float32), dtype=np.float32)
         self.world = World(self.scene, r)
@@ -126,16 +106,12 @@ class NavEnv(gym.Env):
         self.world.close()
 
     # ------------------------------------------------------------------ helpers
+    def sensor(self) -> SensorInput:
+        """What the robot's sensors and odometry report now (the acting core's input)."""
+        return SensorInput(self.scan, self.rho, self.phi, self.v, self.omega)
+
     def _obs(self) -> np.ndarray:
-        r = self.cfg.robot
-        o = np.empty(OBS_DIM, dtype=np.float32)
-        o[:30] = lidar_sectors(self.scan, r.n_alpha, r.l_max) / r.l_max  # eq. (3), (22)
-        o[30] = min(1.0, self.rho / self.rho_max)  # eq. (22)
-        o[31] = self.phi / math.pi  # eq. (23)
-        o[32] = self.v / r.v_max  # eq. (24)
-        o[33] = self.omega / r.omega_max
-        o[34] = 0.0  # risk', eq. (25): filled by the risk module
-        return o
+        return build_observation(self.sensor(), self.cfg.robot, self.rho_max)  # eq. (20)-(26), risk' = 0
 
     def robot_features(self) -> np.ndarray:
         """The predictor's six robot features for the current state (see `robot_features`)."""

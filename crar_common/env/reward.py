@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from crar_common.config import RewardConfig, RobotConfig
+from crar_common.risk.gate import risk_penalty
 
 
 @dataclass(frozen=True)
@@ -28,8 +29,9 @@ class RewardInputs:
 
 
 def risk_term(over_steps: int, sigma: int, cfg: RewardConfig) -> float:
-    """eq. (28): -e^{-sigma} r_risk once risk^{t+sigma} >= [k_risk] held for t_cons steps in a row."""
-    return -math.exp(-sigma) * cfg.r_risk if over_steps >= cfg.t_cons else 0.0
+    """eq. (28): -e^{-sigma} r_risk once risk^{t+sigma} >= [k_risk] held for t_cons steps in a row
+    (the acting core computes it with ``crar_common.risk.gate.risk_penalty``)."""
+    return risk_penalty(over_steps, sigma, cfg.r_risk, cfg.t_cons)
 
 
 def compute_reward(x: RewardInputs, cfg: RewardConfig, robot: RobotConfig) -> tuple[float, dict[str, float]]:

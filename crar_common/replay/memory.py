@@ -1,6 +1,7 @@
 """In-memory replay: a fixed-dtype numpy ring buffer, and the per-actor risk labeller.
 
-One stored transition (step t of an episode):
+One stored transition (step t of an episode; sizes for the paper's config, ``schema_kwargs(cfg)``
+derives them from any config):
   obs        float32[35]      s_t (eq. 26)
   action     float32[2]       normalised action a_n in [-1, 1]^2 actually executed
   reward     float32          r_t
@@ -67,6 +68,14 @@ def transition_schema(
         "risk_masks": ((n_horizons,), np.dtype(bool)),
         "weights_version": ((), np.dtype(np.int64)),
     }
+
+
+def schema_kwargs(cfg) -> dict[str, int]:
+    """The transition sizes of a run config (``CRARConfig``): derived, never copied."""
+    from crar_common.acting.observation import N_FEATS, obs_dim
+
+    return {"obs_dim": obs_dim(cfg.env.robot), "act_dim": cfg.td3.act_dim, "n_frames": cfg.predictor.n_frames,
+            "n_beams": cfg.env.robot.n_beams, "n_feats": N_FEATS, "n_horizons": cfg.predictor.n_horizons}
 
 
 class ReplayBuffer:

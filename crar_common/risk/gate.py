@@ -24,6 +24,7 @@ plain ints and a bool so it can be shared, checkpointed and shown.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -166,3 +167,8 @@ def state_risk(risk_real_norm: float, predicted_norm: Sequence[float], trusted: 
     else:
         raise ValueError(f"unknown state risk mode {mode!r}")
     return min(max(value, 0.0), 1.0)
+
+
+def risk_penalty(over_steps: int, sigma: int, r_risk: float, t_cons: int) -> float:
+    """eq. (28): -e^{-sigma} r_risk once risk^{t+sigma} >= [k_risk] held for t_cons steps in a row."""
+    return -math.exp(-sigma) * r_risk if over_steps >= t_cons else 0.0

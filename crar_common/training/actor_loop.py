@@ -11,25 +11,36 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from threading import Event
 
 import numpy as np
 import torch
 
-from crar_common.agent import CRARAgent
+from crar_common.acting.core import decide_batch, initial_state, observe_batch
+from crar_common.acting.observation import SensorInput
+from crar_common.acting.params import ActingParams
 from crar_common.agents.policy import InferencePolicy
 from crar_common.env.nav_env import NavEnv
-from crar_common.replay.memory import RiskLabeler, stack_transitions
+from crar_common.replay.adder import TransitionAdder
 from crar_common.run_config import CRARConfig
 
 log = logging.getLogger(__name__)
+_EXPLORE_SCALES = (1.0, 0.5, 1.5, 2.0)
+_SEED_SALT = 104729
 
 
 def actor_explore_std(base: float, actor_id: int) -> float:
-    """Per-actor exploration noise: actors cycle through 0.5x, 1x, 1.5x, 2x the base std so the
-    fleet explores at several scales (Ape-X style diversity, kept mild for a 2-D action)."""
-    return base * (0.5 + 0.5 * (actor_id % 4))
+    """Per-actor exploration noise: actors cycle through 1x, 0.5x, 1.5x, 2x the base std so the
+    fleet explores at several scales (Ape-X style diversity, kept mild for a 2-D action). Actor 0,
+    the only one of a local run, explores at the config's std."""
+    return base * _EXPLORE_SCALES[actor_id % len(_EXPLORE_SCALES)]
+
+
+def train_episode_seed(seed: int, actor_id: int, episode: int) -> int:
+    """The reset seed of training episode ``episode`` of actor ``actor_id`` in a run seeded
+    ``seed``: one rule for both wirings, disjoint from evaluation's ``episode_seed``."""
+    return int(np.random.SeedSequence([seed, _SEED_SALT, actor_id, episode]).generate_state(1)[0])
 
 
 @dataclass
@@ -45,6 +56,10 @@ class ActorStats:
 
 
 class ActorWorker:
+    """One env, the acting core with exploration and the k_eta-gated correction, an adder, a
+    writer. ``step()`` is one control step (the local wiring interleaves it with the learner);
+    ``run()`` loops it (the distributed wiring)."""
+
     def __init__(self, cfg: CRARConfig, actor_id: int, writer, weights, status_sink: Callable[[dict], None] | None = None,
                  chunk_size: int = 32, pull_every: int = 200, explore_std: float | None = None,
                  weights_timeout_s: float = 120.0, progress: Callable[[], dict | None] | None = None,
@@ -59,12 +74,15 @@ class ActorWorker:
         self.throttled_s = 0.0
         self.env = NavEnv(cfg.train.scene, cfg.env)
         self.policy = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
-        self.agent = CRARAgent(cfg, self.policy)
-        self.rng = np.random.default_rng([cfg.train.seed, 104729, actor_id])
+        self.params = ActingParams.from_policy(cfg, self.policy, rho_max=self.env.rho_max)
+        self.state = initial_state(self.params)
+        self.adder = TransitionAdder(cfg.predictor.n_horizons, chunk_size)
+        self.rng = np.random.default_rng([cfg.train.seed, _SEED_SALT, actor_id])
         self.weights_version = 0
         self.warmup = True
         self.stats = ActorStats()
-        self._chunk: list[dict] = []
+        self._o = None  # the current observation; None between episodes
+        self._episode_acc: dict = {}
         self._last_status = 0.0
 
     # ------------------------------------------------------------------ weights
@@ -81,10 +99,18 @@ class ActorWorker:
             self.weights_version = blob.version  # do not fetch the same bad version again
             return False
         self.policy.load_state_dict(blob.tensors)
-        self.agent.set_trusted(blob.meta.get("trusted", [False] * 3))
+        self.params = ActingParams.from_policy(self.cfg, self.policy, blob.meta.get("trusted", [False] * 3),
+                                               blob.version, self.env.rho_max)
         self.warmup = bool(blob.meta.get("warmup", False))
         self.weights_version = blob.version
         return True
+
+    @property
+    def k_eta(self) -> int:
+        return self.state.k_eta
+
+    def correction_on(self) -> bool:
+        return self.state.corrector(self.params).active()
 
     def wait_for_weights(self, stop: Event) -> bool:
         deadline = time.monotonic() + self.weights_timeout_s
@@ -121,19 +147,12 @@ class ActorWorker:
         self.throttled_s += time.monotonic() - t0
 
     # ------------------------------------------------------------------ sending
-    def _emit(self, transitions: list[dict]) -> None:
-        self._chunk.extend(transitions)
-        if len(self._chunk) >= self.chunk_size:
-            self._send_chunk()
-
-    def _send_chunk(self) -> None:
-        if not self._chunk:
-            return
-        batch = stack_transitions(self._chunk)
-        self.writer.add_batch(batch, weights_version=self.weights_version)
-        self.stats.produced += len(self._chunk)
-        self._chunk = []
-        self.writer.flush()
+    def _send(self, chunks: list[dict]) -> None:
+        for batch in chunks:
+            self.writer.add_batch(batch, weights_version=self.weights_version)
+            self.stats.produced += len(batch["reward"])
+        if chunks:
+            self.writer.flush()
 
     def _drain(self, stop: Event | None, deadline: float | None = None) -> None:
         """Retry sending with backoff. Without a deadline it only blocks while the writer's bounded
@@ -155,10 +174,9 @@ class ActorWorker:
 
     # ------------------------------------------------------------------ status
     def status(self) -> dict:
-        c = self.agent.corrector
         return {"actor_id": self.actor_id, "time": time.time(), "env_steps": self.stats.env_steps,
-                "episodes": self.stats.episodes, "success_rate": self.stats.success_rate(), "k_eta": c.k_eta,
-                "correction_on": c.active(), "weights_version": self.weights_version,
+                "episodes": self.stats.episodes, "success_rate": self.stats.success_rate(), "k_eta": self.k_eta,
+                "correction_on": self.correction_on(), "weights_version": self.weights_version,
                 "pending_rows": self.writer.pending_rows, "sent": getattr(self.writer, "sent", 0),
                 "produced": self.stats.produced, "explore_std": self.explore_std,
                 "throttled_s": round(self.throttled_s, 1)}
@@ -177,52 +195,87 @@ class ActorWorker:
         stop = stop or Event()
         if not self.wait_for_weights(stop):
             log.warning("actor %d: no weights from the learner; acting with initial weights", self.actor_id)
-        cfg = self.cfg
         try:
             while not stop.is_set():
                 if max_episodes is not None and self.stats.episodes >= max_episodes:
                     break
-                self._episode(stop, max_steps)
                 if max_steps is not None and self.stats.env_steps >= max_steps:
                     break
+                self.step(stop)
         finally:
-            self._send_chunk()
+            self.end_episode()  # an interrupted episode: labels masked past its end
             self._drain(None, deadline=time.monotonic() + 10.0)  # SIGTERM / end: flush what we hold
             self._heartbeat(force=True)
             self.env.close()
         log.info("actor %d done: %d steps, %d episodes, %d transitions produced", self.actor_id,
                  self.stats.env_steps, self.stats.episodes, self.stats.produced)
-        del cfg
         return self.stats
 
-    def _episode(self, stop: Event, max_steps: int | None) -> None:
-        env, agent, s = self.env, self.agent, self.stats
-        seed = int(np.random.SeedSequence([self.cfg.train.seed, 104729, self.actor_id, s.episodes]).generate_state(1)[0])
-        obs, info = env.reset(seed=seed)
-        agent.reset()
-        labeler = RiskLabeler()
-        o = agent.observe(obs, info["scan"], info["goal_bearing"])
-        while True:
-            a_n = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) if self.warmup else None
-            res = agent.act(o, self.explore_std, self.rng, a_n=a_n)
-            obs, reward, term, trunc, info = env.step(res.action)
-            no = agent.observe(obs, info["scan"], info["goal_bearing"])
-            self._emit(labeler.push({
-                "obs": o.obs, "action": res.action_norm, "reward": np.float32(reward + res.risk_penalty),
-                "next_obs": no.obs, "terminated": term, "truncated": trunc, "scans": o.scans, "feats": o.feats},
-                no.risk_now))
-            o = no
-            s.env_steps += 1
-            if s.env_steps % self.pull_every == 0:
-                self.pull_weights()
-                self.throttle(stop)
-            self._drain(stop)
-            self._heartbeat()
-            if term or trunc:
-                break
-            if stop.is_set() or (max_steps is not None and s.env_steps >= max_steps):
-                self._emit(labeler.flush())  # an interrupted episode: labels masked past its end
-                return
+    def _begin_episode(self) -> None:
+        obs, info = self.env.reset(seed=train_episode_seed(self.cfg.train.seed, self.actor_id, self.stats.episodes))
+        self.state = self.state.new_episode()
+        (self._o,), (self.state,) = observe_batch(self.params, [self.state], [SensorInput.from_info(info)])
+        self._episode_acc = {"return": 0.0, "steps": 0, "corrected": 0, "gap_v": [], "gap_w": []}
+
+    def step(self, stop: Event | None = None) -> dict | None:
+        """One control step: act (uniform actions during warm-up, else policy + noise, then the
+        gated correction), step the env, hand the labelled transitions to the writer. Returns the
+        episode's record when this step ended it, else None."""
+        if self.stats.env_steps % self.pull_every == 0:  # before acting: the newest weights and warm-up flag
+            self.pull_weights()
+            self.throttle(stop or Event())
+        if self._o is None:
+            self._begin_episode()
+        a_n = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) if self.warmup else None
+        (res,), states = decide_batch(self.params, [self.state], [self._o], explore_std=self.explore_std,
+                                      rng=self.rng, a_n=[a_n])
+        _, reward, term, trunc, info = self.env.step(res.action)
+        reward += res.risk_penalty  # eq. (28)'s risk term comes from the acting core
+        (no,), (self.state,) = observe_batch(self.params, states, [SensorInput.from_info(info)])
+        self._send(self.adder.add(self._o, res, reward, no, term, trunc))
+        self._o = no
+        acc, s = self._episode_acc, self.stats
+        acc["return"] += reward
+        acc["steps"] += 1
+        if res.corrected:  # |v* - v|, |omega* - omega| when the correction fired (eq. 14's test)
+            acc["corrected"] += 1
+            acc["gap_v"].append(abs(res.gate.v_star - float(res.policy_action[0])))
+            acc["gap_w"].append(abs(res.gate.omega_star - float(res.policy_action[1])))
+        s.env_steps += 1
+        self._drain(stop)
+        self._heartbeat()
+        if not (term or trunc):
+            return None
+        self._o = None
         s.episodes += 1
         s.outcomes.append(info["event"])
         del s.outcomes[:-100]
+        return {"episode": s.episodes, "return": acc["return"], "steps": acc["steps"], "outcome": info["event"],
+                "corrected_steps": acc["corrected"], "k_eta": self.k_eta, "correction_on": self.correction_on(),
+                "correction_gap_v": float(np.mean(acc["gap_v"])) if acc["gap_v"] else None,
+                "correction_gap_omega": float(np.mean(acc["gap_w"])) if acc["gap_w"] else None,
+                "env_steps": s.env_steps}
+
+    def end_episode(self) -> None:
+        """Abandon the current episode (stop, shutdown): send its transitions, labels masked past
+        the last step; the next step starts a new episode with the same seed index."""
+        self._send(self.adder.flush())
+        self._o = None
+
+    # ------------------------------------------------------------------ state (local checkpoints)
+    def state_dict(self) -> dict:
+        s = self.stats
+        return {"actor_id": self.actor_id, "rng": self.rng.bit_generator.state, "corrector": self.state.corrector_state(),
+                "env_steps": s.env_steps, "episodes": s.episodes, "produced": s.produced, "outcomes": list(s.outcomes),
+                "weights_version": self.weights_version, "warmup": self.warmup,
+                "writer_seq": int(getattr(self.writer, "seq", 0))}
+
+    def load_state_dict(self, st: dict) -> None:
+        self.rng.bit_generator.state = st["rng"]
+        c = st["corrector"]
+        self.state = replace(self.state, k_eta=int(c["k_eta"]), switched_off=bool(c["switched_off"]),
+                             n_activations=int(c.get("n_activations", 0)), correction=bool(c["enabled"]))
+        self.stats = ActorStats(int(st["env_steps"]), int(st["episodes"]), int(st["produced"]), list(st["outcomes"]))
+        self.warmup = bool(st["warmup"])
+        if hasattr(self.writer, "seq"):
+            self.writer.seq = int(st["writer_seq"])

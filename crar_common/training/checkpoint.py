@@ -159,23 +159,19 @@ def resolve_checkpoint(path: str | Path) -> Path:
 
 
 class CheckpointPolicy:
-    """A trained policy for evaluation: the acting function without exploration or correction
-    (the paper evaluates the learned policy alone, Sec. IV-C). Follows the baselines' protocol."""
+    """A trained policy for evaluation: the acting core without exploration or correction
+    (the paper evaluates the learned policy alone, Sec. IV-C). Follows the baselines' protocol.
+    It runs the same kernels on the same inputs as ``/act``, so both give the same actions."""
 
     def __init__(self, path: str | Path, correct: bool = False):
+        from crar_common.acting.params import ActingParams
         from crar_common.agent import CRARAgent
-        from crar_common.agents.policy import InferencePolicy
-        from crar_common.run_config import CRARConfig
 
-        self.path = resolve_checkpoint(path)
-        meta = read_meta(self.path)
-        self.cfg = CRARConfig.from_dict(meta["config"])
+        self.params, meta = ActingParams.from_checkpoint(path)
+        self.path = Path(meta["path"])
+        self.cfg = self.params.cfg
         self.env_config = self.cfg.env
-        pol = InferencePolicy(self.cfg.td3, self.cfg.predictor if self.cfg.variant.predictor else None,
-                              self.cfg.env.robot)
-        pol.load_state_dict(load_weights(self.path))
-        self.agent = CRARAgent(self.cfg, pol)
-        self.agent.set_trusted(meta.get("trusted", [False] * 3))
+        self.agent = CRARAgent(self.params, correction=correct and self.cfg.variant.correction)
         self.correct = correct
         self.meta = meta
         self.name = f"{self.cfg.variant.name}@{self.path.name}"
@@ -184,7 +180,9 @@ class CheckpointPolicy:
         self.agent.reset()
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        o = self.agent.observe(obs, info["scan"], info["goal_bearing"])
+        from crar_common.acting.observation import SensorInput
+
+        o = self.agent.observe(SensorInput.from_info(info))
         return self.agent.act(o, correct=self.correct).action
 
 

@@ -40,7 +40,7 @@ class LearnerService:
                  status_sink: Callable[[dict], None] | None = None,
                  checkpoint_sink: Callable[[str, dict], None] | None = None,
                  publish_every: int = 50, checkpoint_every: int = 2000, min_replay: int | None = None,
-                 tensorboard_dir: str | Path | None = None):
+                 tensorboard_dir: str | Path | None = None, resume: bool = True):
         self.cfg = cfg
         self.source, self.weights = source, weights
         self.ckpt_dir = Path(ckpt_dir)
@@ -64,7 +64,10 @@ class LearnerService:
             from torch.utils.tensorboard import SummaryWriter
 
             self._tb = SummaryWriter(str(tensorboard_dir))
-        self._resume()
+        self._published_warm: bool | None = None
+        self.resumed_meta: dict[str, Any] | None = None  # the checkpoint's meta when resumed (wirings read theirs)
+        if resume:
+            self._resume()
 
     # ------------------------------------------------------------------ counters
     @property
@@ -89,27 +92,44 @@ class LearnerService:
             return
         path, meta = found
         self.learner.load_state_dict(ckpt.load_trainer_state(path))
+        self.resumed_meta = meta
         self.received_base = int(meta["received"])
         self.weights_version = int(meta["weights_version"])
         if hasattr(self.weights, "floor"):  # publish above every version consumers may hold
             self.weights.floor = self.weights_version
         self.rng.bit_generator.state = meta["rng"]
         restored = self.source.rebuild(meta["replay_offset"]) if meta["replay_offset"] != "0-0" else 0
+        rp = path / "replay.npz"
+        if rp.exists() and hasattr(self.source, "load_state_dict"):  # a saved replay: exact continuation
+            with np.load(rp) as z:
+                self.source.load_state_dict(z)
+            restored = len(self.source)
         self.source.received = 0
         self.last_checkpoint = path.name
         log.info("resumed from %s: %d updates, %d transitions received, sigma stage %d, offset %s "
                  "(%d transitions restored from the stream)", path, self.updates, self.received,
                  self.learner.sigma_stage, meta["replay_offset"], restored)
 
-    def save_checkpoint(self) -> Path:
-        name = f"ckpt-{self.updates:09d}"
-        meta = {"config": self.cfg.to_dict(), "config_hash": self.cfg.hash, "variant": self.cfg.variant.name,
+    def checkpoint_meta(self) -> dict[str, Any]:
+        """The one checkpoint metadata format of both wirings; a wiring adds its own keys
+        (the local one: episode, its actor's state, its driver's counters)."""
+        return {"config": self.cfg.to_dict(), "config_hash": self.cfg.hash, "variant": self.cfg.variant.name,
                 "updates": self.updates, "received": self.received, "replay_offset": self.source.offset,
                 "weights_version": self.weights_version, "sigma_stage": self.learner.sigma_stage,
                 "heldout_mse": self.learner.heldout_mse(), "trusted": self.learner.trusted(),
-                "rng": self.rng.bit_generator.state, "episode": None}
-        path = ckpt.write_checkpoint(self.ckpt_dir, name, self.learner.weights(), meta, self.learner.state_dict())
-        ckpt.prune(self.ckpt_dir, self.cfg.train.keep_last)
+                "rng": self.rng.bit_generator.state, "episode": None, "env_steps": self.received}
+
+    def save_checkpoint(self, name: str | None = None, extra_meta: dict[str, Any] | None = None,
+                        save_replay: bool = False, prune: bool = True) -> Path:
+        """Write checkpoint ``name`` (default ``ckpt-<updates:09d>``) atomically; with
+        ``save_replay`` the sampling buffers go in too (an exact continuation on resume)."""
+        name = name or f"ckpt-{self.updates:09d}"
+        meta = {**self.checkpoint_meta(), **(extra_meta or {})}
+        replay = self.source.state_dict() if save_replay and hasattr(self.source, "state_dict") else None
+        path = ckpt.write_checkpoint(self.ckpt_dir, name, self.learner.weights(), meta, self.learner.state_dict(),
+                                     replay)
+        if prune:
+            ckpt.prune(self.ckpt_dir, self.cfg.train.keep_last)
         self.last_checkpoint = name
         if self.checkpoint_sink is not None:
             try:
@@ -134,6 +154,7 @@ class LearnerService:
                 self.learner.weights(), sigma_stage=self.learner.sigma_stage, trusted=self.learner.trusted(),
                 updates=self.updates, warmup=warm)
             self.version_updates[self.weights_version] = self.updates
+            self._published_warm = warm
             self.redis_ok = True
         except _transport_errors() as e:
             self.redis_ok = False
@@ -181,6 +202,26 @@ class LearnerService:
             versions.clear()
         return n
 
+    def step(self, block_ms: int = 0, max_updates: int | None = 8) -> int:
+        """Ingest what arrived, then the updates the update-to-data ratio allows (at most
+        ``max_updates``; None: all). Publishes every ``publish_every`` updates and whenever the
+        warm-up ends, checkpoints every ``checkpoint_every``. Returns the updates done.
+        Transport errors propagate (``run`` retries them)."""
+        allowed = self.allowed_updates()
+        self._poll(block_ms=0 if allowed > 0 else block_ms)
+        allowed = self.allowed_updates()
+        n = allowed if max_updates is None else min(allowed, max_updates)
+        for _ in range(max(0, n)):
+            batch = self.source.sample(self.cfg.td3.batch_size, self.rng)
+            self.metrics = self.learner.update(batch, getattr(self.source, "heldout", None))
+            if self.updates % self.publish_every == 0:
+                self.publish()
+            if self.checkpoint_every and self.updates % self.checkpoint_every == 0:
+                self._safe_checkpoint()
+        if self._published_warm and self.received >= self.cfg.train.warmup_steps:
+            self.publish()  # the actors leave warm-up as soon as the fleet's data passes warmup_steps
+        return max(0, n)
+
     def run(self, stop: Event | None = None, max_updates: int | None = None, max_seconds: float | None = None) -> dict:
         stop = stop or Event()
         errors = _transport_errors()
@@ -194,8 +235,7 @@ class LearnerService:
                 if deadline is not None and time.monotonic() > deadline:
                     break
                 try:
-                    allowed = self.allowed_updates()
-                    self._poll(block_ms=0 if allowed > 0 else 100)
+                    n = self.step(block_ms=100)
                     self.redis_ok, delay = True, 0.1
                 except errors as e:
                     self.redis_ok = False
@@ -203,20 +243,9 @@ class LearnerService:
                     stop.wait(delay)
                     delay = min(2.0, delay * 2)
                     continue
-                allowed = self.allowed_updates()
-                if allowed <= 0:
-                    if len(self.source) < self.min_replay and time.monotonic() - waiting_logged > 10:
-                        waiting_logged = time.monotonic()
-                        log.info("waiting for replay: %d / %d transitions", len(self.source), self.min_replay)
-                    self._report()
-                    continue
-                for _ in range(min(allowed, 8)):
-                    batch = self.source.sample(self.cfg.td3.batch_size, self.rng)
-                    self.metrics = self.learner.update(batch, getattr(self.source, "heldout", None))
-                    if self.updates % self.publish_every == 0:
-                        self.publish()
-                    if self.checkpoint_every and self.updates % self.checkpoint_every == 0:
-                        self._safe_checkpoint()
+                if n == 0 and len(self.source) < self.min_replay and time.monotonic() - waiting_logged > 10:
+                    waiting_logged = time.monotonic()
+                    log.info("waiting for replay: %d / %d transitions", len(self.source), self.min_replay)
                 self._report()
         finally:
             try:  # take in what the actors flushed on their way out, so it is counted

@@ -1,8 +1,15 @@
-"""Local single-process training: env loop + acting function + TD3/DDPG + risk predictor.
+"""The local wiring: one ``ActorWorker`` and one ``LearnerService`` over the in-memory replay and
+weight store, stepped in one process (Acme's single-process agent from the distributed parts).
 
-The same components run in the distributed services; only replay and weight transport differ.
-Episode e of a run seeded s is reset with ``episode_seed(s + TRAIN_SEED_OFFSET, e)`` so training
-episodes never coincide with evaluation episodes, and a resumed run draws the same episodes.
+Everything that decides what is learned lives in those two parts and is shared with the
+distributed wiring: the episode loop and its seeds (``train_episode_seed``), warm-up (the
+learner's ``warmup`` flag on the weights), the update-to-data rule (``allowed_updates``), the
+held-out split (``ReplayIngest``) and the checkpoint format (``LearnerService.save_checkpoint``).
+This module only interleaves them - the actor takes a step, the learner takes in its chunk and
+does the updates it is allowed - and adds evaluation, logging and progress.
+
+Checkpoints are taken at episode ends: the learner publishes and the actor pulls first, so a
+resumed run (with ``save_replay``) continues exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -15,78 +22,81 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
+from crar_common.acting.observation import SensorInput
 from crar_common.agent import CRARAgent
-from crar_common.agents.policy import InferencePolicy
-from crar_common.env.nav_env import NavEnv
-from crar_common.env.scene import episode_seed
 from crar_common.evaluation import evaluate
-from crar_common.replay.memory import ReplayBuffer, RiskLabeler
+from crar_common.replay.memory import ReplayBuffer, schema_kwargs
 from crar_common.run_config import CRARConfig
-from crar_common.training import checkpoint as ckpt
+from crar_common.training.actor_loop import ActorWorker
 from crar_common.training.dirlock import DirLock
-from crar_common.training.learner import CRARLearner
+from crar_common.training.learner_loop import LearnerService
+from crar_common.transport.codec import ChunkLayout
+from crar_common.transport.replay import InMemoryReplay
+from crar_common.transport.weights import InMemoryWeightStore
 
 log = logging.getLogger(__name__)
-TRAIN_SEED_OFFSET = 7919
-SYNC_EVERY = 10  # learner updates between copies of the weights into the acting policy
+PUBLISH_EVERY = 10  # learner updates between copies of the weights into the acting policy
+
+
+def heldout_every(cfg: CRARConfig) -> int:
+    """Every n-th row of an actor's stream is held out for the curriculum (both wirings)."""
+    return max(2, round(1.0 / cfg.predictor.heldout_fraction))
+
+
+def make_replay(cfg: CRARConfig) -> InMemoryReplay:
+    heldout = ReplayBuffer(cfg.predictor.heldout_size, **schema_kwargs(cfg)) if cfg.variant.predictor else None
+    return InMemoryReplay(cfg.train.replay_capacity, cfg.hash, heldout, heldout_every(cfg),
+                          ChunkLayout.for_config(cfg), schema_kwargs(cfg))
 
 
 class AgentEvalPolicy:
-    """Evaluate the trainer's current inference policy (no exploration, no correction)."""
+    """Evaluate the actor's current weights: the acting core without exploration or correction."""
 
-    def __init__(self, cfg: CRARConfig, policy: InferencePolicy, trusted):
-        self.agent = CRARAgent(cfg, policy)
-        self.agent.corrector.enabled = False
-        self.agent.set_trusted(trusted)
-        self.name = cfg.variant.name
+    def __init__(self, actor: ActorWorker):
+        self.agent = CRARAgent(actor.params, correction=False)
+        self.name = actor.cfg.variant.name
 
     def reset(self, env) -> None:
         self.agent.reset()
 
     def act(self, obs, info):
-        return self.agent.act(self.agent.observe(obs, info["scan"], info["goal_bearing"]), correct=False).action
+        return self.agent.act(self.agent.observe(SensorInput.from_info(info)), correct=False).action
 
 
 class LocalTrainer:
     def __init__(self, cfg: CRARConfig, run_dir: str | Path, resume: bool = False, save_replay: bool = False,
                  progress: bool = True, tensorboard: bool = True):
         self.cfg = cfg
-        t = cfg.train
         self.run_dir = Path(run_dir)
         self._lock = DirLock(self.run_dir, "trainer").acquire()  # before reading checkpoints
         self.ckpt_dir = self.run_dir / "checkpoints"
-        self.save_replay = save_replay
-        self.progress = progress
-        torch.set_num_threads(t.torch_threads)
-        self.env = NavEnv(t.scene, cfg.env)
-        self.learner = CRARLearner(cfg)
-        self.td3, self.pred = self.learner.td3, self.learner.pred
-        self.policy = InferencePolicy(cfg.td3, cfg.predictor if self.pred else None, cfg.env.robot)
-        self.agent = CRARAgent(cfg, self.policy)
-        self.replay = ReplayBuffer(t.replay_capacity)
-        self.heldout = ReplayBuffer(cfg.predictor.heldout_size) if self.pred else None
-        self.rng = np.random.default_rng(t.seed)
-        self.episode = 0
-        self.env_steps = 0
-        self.credit = 0.0
-        self.weights_version = 0
+        self.save_replay, self.progress = save_replay, progress
+        torch.set_num_threads(cfg.train.torch_threads)
+        self.replay = make_replay(cfg)
+        self.weights = InMemoryWeightStore(cfg.hash)
+        try:
+            self.learner = LearnerService(cfg, self.replay, self.weights, self.ckpt_dir, publish_every=PUBLISH_EVERY,
+                                          checkpoint_every=0, resume=resume)
+            self.actor = ActorWorker(cfg, 0, self.replay, self.weights, chunk_size=1, pull_every=1)
+        except BaseException:  # e.g. a checkpoint of other settings: leave the directory to others
+            self._lock.release()
+            raise
+        self.td3, self.pred = self.learner.learner.td3, self.learner.learner.pred
         self.best_sr = -1.0
         self.last_eval: dict[str, Any] | None = None
         self.recent: deque[str] = deque(maxlen=20)
         self.corrected_steps = 0
-        self._metrics: dict[str, float] = {}
-        if resume:
-            try:
-                self._resume()
-            except BaseException:  # e.g. a checkpoint of other settings: leave the directory to others
-                self.env.close()
-                self._lock.release()
-                raise
-        self._sync_policy()
+        meta = self.learner.resumed_meta
+        if meta is not None:
+            self.actor.load_state_dict(meta["actors"][0])
+            d = meta["driver"]
+            self.best_sr, self.last_eval, self.corrected_steps = d["best_sr"], d["last_eval"], d["corrected_steps"]
+            self.recent = deque(d["recent"], maxlen=20)
+            log.info("resumed at episode %d (%d env steps, %d updates)", self.episode, self.env_steps, self.updates)
+        self._sync()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
         self._jsonl = (self.run_dir / "metrics.jsonl").open("a")
@@ -97,81 +107,43 @@ class LocalTrainer:
             self._tb = SummaryWriter(str(self.run_dir / "tb"))
         self._stop = False
 
-    # ------------------------------------------------------------------ weights
+    # ------------------------------------------------------------------ counters
+    @property
+    def episode(self) -> int:
+        return self.actor.stats.episodes
+
+    @property
+    def env_steps(self) -> int:
+        return self.actor.stats.env_steps
+
     @property
     def updates(self) -> int:
         return self.learner.updates
 
-    def _sync_policy(self) -> None:
-        self.policy.load_state_dict(self.learner.weights())
-        self.weights_version += 1
-        self.agent.set_trusted(self.learner.trusted())
-
-    # ------------------------------------------------------------------ learning
-    def _store(self, transitions: list[dict]) -> None:
-        for tr in transitions:
-            batch = {k: np.asarray(v)[None] for k, v in tr.items()}
-            if self.heldout is not None and self.rng.random() < self.cfg.predictor.heldout_fraction:
-                self.heldout.add_batch(batch)  # held out from training (both learners) for the curriculum
-            else:
-                self.replay.add_batch(batch)
-
-    def _update(self) -> None:
-        m = self.learner.update(self.replay.sample(self.cfg.td3.batch_size, self.rng), self.heldout)
-        if self.updates % SYNC_EVERY == 0:
-            self._sync_policy()
-        self._metrics = m
-        if self._tb is not None and self.updates % 100 == 0:
-            for k, v in m.items():
-                self._tb.add_scalar(k, v, self.updates)
+    def _sync(self) -> None:
+        """Publish the learner's weights and let the actor take them (start, checkpoints)."""
+        self.learner.publish()
+        self.actor.pull_weights()
 
     # ------------------------------------------------------------------ loop
     def run_episode(self) -> dict[str, Any]:
-        cfg, t = self.cfg, self.cfg.train
-        env, agent = self.env, self.agent
-        obs, info = env.reset(seed=episode_seed(t.seed + TRAIN_SEED_OFFSET, self.episode))
-        agent.reset()
-        labeler = RiskLabeler()
-        o = agent.observe(obs, info["scan"], info["goal_bearing"])
-        ret, steps, corrected = 0.0, 0, 0
-        gap_v, gap_w = [], []  # |v* - v|, |omega* - omega| when the correction fired (eq. 14's test)
+        """Step actor and learner until the episode ends (or a stop: it does not count)."""
         while True:
-            a_n = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) if self.env_steps < t.warmup_steps else None
-            res = agent.act(o, cfg.td3.explore_std, self.rng, a_n=a_n)
-            obs, reward, term, trunc, info = env.step(res.action)
-            reward += res.risk_penalty
-            no = agent.observe(obs, info["scan"], info["goal_bearing"])
-            self._store(labeler.push({
-                "obs": o.obs, "action": res.action_norm, "reward": np.float32(reward), "next_obs": no.obs,
-                "terminated": term, "truncated": trunc, "scans": o.scans, "feats": o.feats,
-                "weights_version": self.weights_version}, no.risk_now))
-            o = no
-            ret += reward
-            steps += 1
-            corrected += res.corrected
-            if res.corrected:
-                gap_v.append(abs(res.gate.v_star - float(res.policy_action[0])))
-                gap_w.append(abs(res.gate.omega_star - float(res.policy_action[1])))
-            self.env_steps += 1
-            if len(self.replay) >= t.learning_starts:
-                self.credit += t.utd
-                while self.credit >= 1.0:
-                    self._update()
-                    self.credit -= 1.0
-            if term or trunc or self._stop:
+            rec = self.actor.step()
+            n = self.learner.step(max_updates=None)
+            if n and self._tb is not None and self.updates % 100 < n:
+                for k, v in self.learner.metrics.items():
+                    self._tb.add_scalar(k, v, self.updates)
+            if rec is not None:
                 break
-        if self._stop and not (term or trunc):  # interrupted: the episode does not count
-            return {"interrupted": True}
-        self.corrected_steps += corrected
-        self.episode += 1
-        self.recent.append(info["event"])
-        c = agent.corrector
-        return {"episode": self.episode, "return": ret, "steps": steps, "outcome": info["event"],
-                "corrected_steps": corrected, "k_eta": c.k_eta, "correction_on": c.active(),
-                "correction_gap_v": float(np.mean(gap_v)) if gap_v else None,
-                "correction_gap_omega": float(np.mean(gap_w)) if gap_w else None,
-                "sigma_stage": self.pred.stage if self.pred else 0, "env_steps": self.env_steps,
-                "updates": self.updates, "success_rate_20": self.success_rate()}
+            if self._stop:
+                self.actor.end_episode()
+                self.learner.step(max_updates=None)
+                return {"interrupted": True}
+        self.corrected_steps += rec["corrected_steps"]
+        self.recent.append(rec["outcome"])
+        return {**rec, "sigma_stage": self.learner.learner.sigma_stage, "updates": self.updates,
+                "success_rate_20": self.success_rate()}
 
     def success_rate(self) -> float:
         return sum(e == "success" for e in self.recent) / max(1, len(self.recent))
@@ -221,8 +193,8 @@ class LocalTrainer:
 
     def evaluate(self) -> dict[str, Any]:
         t = self.cfg.train
-        pol = AgentEvalPolicy(self.cfg, self.policy, self.agent.trusted)
-        res = evaluate(pol, t.eval_scene, t.eval_episodes, t.eval_seed, self.cfg.env, progress=False)
+        res = evaluate(AgentEvalPolicy(self.actor), t.eval_scene, t.eval_episodes, t.eval_seed, self.cfg.env,
+                       progress=False)
         agg = res["aggregate"]
         self.last_eval = {"episode": self.episode, **agg}
         self._log({"eval": self.last_eval})
@@ -243,68 +215,20 @@ class LocalTrainer:
                     self._tb.add_scalar(f"episode/{k}", float(record[k]), self.episode)
 
     # ------------------------------------------------------------------ checkpoints
-    def _meta(self) -> dict[str, Any]:
-        return {
-            "config": self.cfg.to_dict(), "config_hash": self.cfg.hash, "variant": self.cfg.variant.name,
-            "episode": self.episode, "env_steps": self.env_steps, "updates": self.updates,
-            "credit": self.credit, "weights_version": self.weights_version, "best_sr": self.best_sr,
-            "sigma_stage": self.pred.stage if self.pred else 0,
-            "heldout_mse": self.pred.heldout_mse.tolist() if self.pred else [],
-            "trusted": [bool(x) for x in self.agent.trusted], "agent": self.agent.state_dict(),
-            "rng": self.rng.bit_generator.state, "recent": list(self.recent), "last_eval": self.last_eval,
-            "corrected_steps": self.corrected_steps,
-        }
-
     def save(self, name: str | None = None) -> Path:
-        self._sync_policy()
-        trainer = self.learner.state_dict()
-        replay = None
-        if self.save_replay:
-            replay = {f"replay.{k}": v[: len(self.replay)] if self.replay.size < self.replay.capacity else v
-                      for k, v in self.replay.data.items()}
-            replay["replay.ptr"] = np.array([self.replay.ptr, self.replay.size, self.replay.total_added])
-            if self.heldout is not None:
-                replay.update({f"heldout.{k}": v for k, v in self.heldout.data.items()})
-                replay["heldout.ptr"] = np.array([self.heldout.ptr, self.heldout.size, self.heldout.total_added])
-        path = ckpt.write_checkpoint(self.ckpt_dir, name or f"ckpt-{self.episode:06d}", self.policy.state_dict(),
-                                     self._meta(), trainer, replay)
-        if name is None:
-            ckpt.prune(self.ckpt_dir, self.cfg.train.keep_last)
-        return path
-
-    def _resume(self) -> None:
-        found = ckpt.resumable(self.ckpt_dir, self.cfg.hash)
-        if found is None:
-            return
-        path, meta = found
-        self.learner.load_state_dict(ckpt.load_trainer_state(path))
-        self.episode, self.env_steps = meta["episode"], meta["env_steps"]
-        self.credit, self.weights_version, self.best_sr = meta["credit"], meta["weights_version"] - 1, meta["best_sr"]
-        self.agent.load_state_dict(meta["agent"])
-        self.rng.bit_generator.state = meta["rng"]
-        self.recent = deque(meta["recent"], maxlen=20)
-        self.last_eval = meta["last_eval"]
-        self.corrected_steps = meta.get("corrected_steps", 0)
-        rp = path / "replay.npz"
-        if rp.exists():
-            with np.load(rp) as z:
-                self._load_buffer(self.replay, z, "replay")
-                if self.heldout is not None:
-                    self._load_buffer(self.heldout, z, "heldout")
-        log.info("resumed from %s at episode %d (%d env steps, %d updates)", path, self.episode, self.env_steps,
-                 self.updates)
-
-    @staticmethod
-    def _load_buffer(buf: ReplayBuffer, z, prefix: str) -> None:
-        ptr, size, total = (int(x) for x in z[f"{prefix}.ptr"])
-        for k in buf.data:
-            arr = z[f"{prefix}.{k}"]
-            buf.data[k][: len(arr)] = arr
-        buf.ptr, buf.size, buf.total_added = ptr, size, total
+        """A checkpoint in the learner's format, plus this wiring's actor and driver state."""
+        self._sync()
+        extra = {"episode": self.episode, "env_steps": self.env_steps, "actors": [self.actor.state_dict()],
+                 "agent": {"corrector": self.actor.state.corrector_state(), "trusted": self.learner.learner.trusted()},
+                 "driver": {"best_sr": self.best_sr, "last_eval": self.last_eval, "recent": list(self.recent),
+                            "corrected_steps": self.corrected_steps}}
+        return self.learner.save_checkpoint(name or f"ckpt-{self.episode:06d}", extra, self.save_replay,
+                                            prune=name is None)
 
     def close(self) -> None:
-        self.env.close()
+        self.actor.env.close()
         self._jsonl.close()
         if self._tb is not None:
             self._tb.close()
         self._lock.release()
+

@@ -4,8 +4,10 @@ Transition chunk (one Redis stream message, tens of transitions):
     header  struct "<4sHHQqI16s" magic b"CRAR", schema version, actor id, per-actor sequence
                                  number (for de-duplicating resends), weights version, row count n,
                                  config hash (16 ASCII hex chars)
-    body    for each field of ``transition_schema()`` in order: n rows of that field's dtype/shape,
-            C-contiguous, little-endian
+    body    for each field of the run's transition schema (``transition_schema(**schema_kwargs(cfg))``,
+            the paper's sizes by default) in order: n rows of that field's dtype/shape,
+            C-contiguous, little-endian. The schema is fixed by the config, whose hash is in the
+            header, so producer and consumer agree on it whenever the hashes agree.
 Decoding checks magic, schema, config hash and the exact byte length; anything else raises
 ``DecodeError`` (callers skip, count and log such messages).
 
@@ -30,9 +32,25 @@ from crar_common.replay.memory import transition_schema
 MAGIC = b"CRAR"
 SCHEMA_VERSION = 1
 _HEADER = struct.Struct("<4sHHQqI16s")
+
+
+class ChunkLayout:
+    """The byte layout of one transition row for a schema (field -> (shape, dtype))."""
+
+    def __init__(self, schema: Mapping[str, tuple[tuple[int, ...], np.dtype]]):
+        self.fields = [(name, shape, np.dtype(dtype).newbyteorder("<")) for name, (shape, dtype) in schema.items()]
+        self.row_bytes = sum(int(np.prod(shape, dtype=np.int64)) * dt.itemsize for _, shape, dt in self.fields)
+
+    @classmethod
+    def for_config(cls, cfg) -> ChunkLayout:
+        from crar_common.replay.memory import schema_kwargs
+
+        return cls(transition_schema(**schema_kwargs(cfg)))
+
+
 SCHEMA = transition_schema()
-_FIELDS = [(name, shape, np.dtype(dtype).newbyteorder("<")) for name, (shape, dtype) in SCHEMA.items()]
-ROW_BYTES = sum(int(np.prod(shape, dtype=np.int64)) * dt.itemsize for _, shape, dt in _FIELDS)
+DEFAULT_LAYOUT = ChunkLayout(SCHEMA)
+ROW_BYTES = DEFAULT_LAYOUT.row_bytes
 
 
 class DecodeError(ValueError):
@@ -52,12 +70,12 @@ class Chunk:
 
 
 def encode_chunk(batch: Mapping[str, np.ndarray], config_hash: str, weights_version: int = 0, actor_id: int = 0,
-                 seq: int = 0) -> bytes:
+                 seq: int = 0, layout: ChunkLayout = DEFAULT_LAYOUT) -> bytes:
     """batch: field -> array [n, *shape] (every schema field; weights_version optional)."""
     n = len(batch["reward"])
     parts = [_HEADER.pack(MAGIC, SCHEMA_VERSION, int(actor_id), int(seq), int(weights_version), n,
                           config_hash.encode()[:16].ljust(16))]
-    for name, shape, dt in _FIELDS:
+    for name, shape, dt in layout.fields:
         if name == "weights_version" and name not in batch:
             arr = np.full(n, weights_version, dtype=dt)
         else:
@@ -68,7 +86,7 @@ def encode_chunk(batch: Mapping[str, np.ndarray], config_hash: str, weights_vers
     return b"".join(parts)
 
 
-def decode_chunk(blob: bytes, expect_hash: str | None = None) -> Chunk:
+def decode_chunk(blob: bytes, expect_hash: str | None = None, layout: ChunkLayout = DEFAULT_LAYOUT) -> Chunk:
     if not isinstance(blob, bytes | bytearray | memoryview) or len(blob) < _HEADER.size:
         raise DecodeError("message shorter than the chunk header")
     magic, schema, actor_id, seq, wv, n, chash = _HEADER.unpack_from(blob, 0)
@@ -79,10 +97,10 @@ def decode_chunk(blob: bytes, expect_hash: str | None = None) -> Chunk:
     chash = chash.decode(errors="replace").rstrip()
     if expect_hash is not None and chash != expect_hash:
         raise DecodeError(f"config hash {chash} differs from {expect_hash}")
-    if len(blob) != _HEADER.size + n * ROW_BYTES:
-        raise DecodeError(f"length {len(blob)} does not match {n} rows of {ROW_BYTES} bytes")
+    if len(blob) != _HEADER.size + n * layout.row_bytes:
+        raise DecodeError(f"length {len(blob)} does not match {n} rows of {layout.row_bytes} bytes")
     data, off = {}, _HEADER.size
-    for name, shape, dt in _FIELDS:
+    for name, shape, dt in layout.fields:
         count = n * int(np.prod(shape, dtype=np.int64))
         arr = np.frombuffer(blob, dtype=dt, count=count, offset=off).reshape(n, *shape)
         off += count * dt.itemsize

@@ -1,8 +1,14 @@
 """Replay with two transports behind one contract: in memory (local mode, tests) and Redis.
 
-Writer side (actors): ``add_batch(batch)`` queues a chunk and ``flush()`` sends what it can.
-Source side (learner): ``poll()`` ingests new chunks into a local sampling buffer, ``sample()``
-draws from it, ``len()`` is its size, ``received`` counts transitions ever ingested.
+Writer side (actors): ``add_batch(batch)`` encodes a chunk and queues it, ``flush()`` sends what
+it can. Source side (learner): ``poll()`` ingests new chunks into a local sampling buffer,
+``sample()`` draws from it, ``len()`` is its size, ``received`` counts transitions ever ingested.
+
+Both transports carry the same encoded chunks (``codec``) and ingest them with the same rule
+(``ReplayIngest``): decode and check the config hash, skip resends, and hold out every
+``heldout_every``-th row of each actor's stream for the predictor's curriculum. A chunk's
+sequence number is the index of its first row in its writer's row stream (plus a base), so the
+held-out split is the same in memory and over Redis.
 
 Redis layout: one stream ``crar:<run>:replay`` of chunk messages (field ``d``), capped at the
 replay capacity (MAXLEN ~ capacity / chunk size). The learner persists the last stream id it
@@ -21,25 +27,109 @@ from collections.abc import Mapping
 import numpy as np
 
 from crar_common.replay.memory import ReplayBuffer, TransitionBatch
-from crar_common.transport.codec import DecodeError, decode_chunk, encode_chunk
+from crar_common.transport.codec import (
+    DEFAULT_LAYOUT,
+    ChunkLayout,
+    DecodeError,
+    decode_chunk,
+    encode_chunk,
+)
 from crar_common.transport.keys import Keys
 
 log = logging.getLogger(__name__)
 
 
-class InMemoryReplay:
-    """Both sides in one object (local single-process mode and the contract tests)."""
+class ReplayIngest:
+    """The learner side's one ingest rule, shared by both transports."""
 
-    def __init__(self, capacity: int, config_hash: str = ""):
-        self.buffer = ReplayBuffer(capacity)
+    def __init__(self, capacity: int, config_hash: str, heldout: ReplayBuffer | None = None,
+                 heldout_every: int = 20, layout: ChunkLayout = DEFAULT_LAYOUT,
+                 schema: Mapping | None = None):
         self.config_hash = config_hash
-        self._queued: deque[dict] = deque()
+        self.layout = layout
+        self.buffer = ReplayBuffer(capacity, **(schema or {}))
+        # rows whose (chunk seq + row) % heldout_every == 0 go to `heldout` (the predictor's
+        # curriculum is measured on data neither learner trains on)
+        self.heldout, self.heldout_every = heldout, heldout_every
         self.received = 0
+        self.bad = 0
+        self.duplicates = 0
+        self.last_seq: dict[int, int] = {}
+        self.new_versions: list[int] = []  # weights version of each chunk since the consumer last took them
+
+    def _ingest_blob(self, blob, where: str) -> int:
+        try:
+            chunk = decode_chunk(blob, self.config_hash, self.layout)
+        except DecodeError as e:
+            self.bad += 1
+            log.warning("skipping replay message %s: %s", where, e)
+            return 0
+        if chunk.seq <= self.last_seq.get(chunk.actor_id, -1):
+            self.duplicates += 1
+            return 0
+        self.last_seq[chunk.actor_id] = chunk.seq
+        if self.heldout is not None:
+            held = (chunk.seq + np.arange(len(chunk))) % self.heldout_every == 0
+            if held.any():
+                self.heldout.add_batch({k: v[held] for k, v in chunk.data.items()})
+            if (~held).any():
+                self.buffer.add_batch({k: v[~held] for k, v in chunk.data.items()})
+        else:
+            self.buffer.add_batch(chunk.data)
+        self.new_versions.append(chunk.weights_version)
+        del self.new_versions[:-4096]
+        return len(chunk)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> TransitionBatch:
+        return self.buffer.sample(batch_size, rng)
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Flat arrays for replay.npz: both buffers and the de-duplication state."""
+        out: dict[str, np.ndarray] = {}
+        for prefix, buf in (("replay", self.buffer), ("heldout", self.heldout)):
+            if buf is None:
+                continue
+            out.update({f"{prefix}.{k}": v[: buf.size] for k, v in buf.data.items()})
+            out[f"{prefix}.ptr"] = np.array([buf.ptr, buf.size, buf.total_added])
+        out["ingest.last_seq"] = np.array(sorted(self.last_seq.items()), np.int64).reshape(-1, 2)
+        return out
+
+    def load_state_dict(self, z) -> None:
+        for prefix, buf in (("replay", self.buffer), ("heldout", self.heldout)):
+            if buf is None or f"{prefix}.ptr" not in z:
+                continue
+            ptr, size, total = (int(x) for x in z[f"{prefix}.ptr"])
+            for k in buf.data:
+                arr = z[f"{prefix}.{k}"]
+                buf.data[k][: len(arr)] = arr
+            buf.ptr, buf.size, buf.total_added = ptr, size, total
+        if "ingest.last_seq" in z:
+            self.last_seq = {int(a): int(b) for a, b in z["ingest.last_seq"]}
+
+
+class InMemoryReplay(ReplayIngest):
+    """Both sides in one object (local single-process mode and the contract tests): the writer
+    encodes chunks exactly as the Redis writer does and the source ingests them by the same rule."""
+
+    def __init__(self, capacity: int, config_hash: str = "", heldout: ReplayBuffer | None = None,
+                 heldout_every: int = 20, layout: ChunkLayout = DEFAULT_LAYOUT, schema: Mapping | None = None,
+                 actor_id: int = 0):
+        super().__init__(capacity, config_hash, heldout, heldout_every, layout, schema)
+        self.actor_id = actor_id
+        self._queued: deque[bytes] = deque()
+        self.seq = 0  # next chunk's first-row index
         self.sent = 0
+        self.offset = "0-0"  # nothing is retained to rebuild from: resume loads replay.npz instead
 
     # writer
     def add_batch(self, batch: Mapping[str, np.ndarray], weights_version: int = 0) -> None:
-        self._queued.append({**batch, "weights_version": np.full(len(batch["reward"]), weights_version)})
+        n = len(batch["reward"])
+        self._queued.append(encode_chunk(batch, self.config_hash, weights_version, self.actor_id, self.seq,
+                                         self.layout))
+        self.seq += n
 
     def flush(self) -> bool:
         return True
@@ -52,18 +142,13 @@ class InMemoryReplay:
     def poll(self, block_ms: int = 0) -> int:
         n = 0
         while self._queued:
-            b = self._queued.popleft()
-            self.buffer.add_batch(b)
-            n += len(b["reward"])
+            n += self._ingest_blob(self._queued.popleft(), "in memory")
         self.received += n
         self.sent += n
         return n
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> TransitionBatch:
-        return self.buffer.sample(batch_size, rng)
-
-    def __len__(self) -> int:
-        return len(self.buffer)
+    def rebuild(self, upto: str) -> int:
+        return 0
 
 
 class RedisReplayWriter:
@@ -74,23 +159,27 @@ class RedisReplayWriter:
     """
 
     def __init__(self, client, keys: Keys, config_hash: str, actor_id: int, capacity: int,
-                 chunk_size: int = 32, max_pending_rows: int = 20_000):
+                 chunk_size: int = 32, max_pending_rows: int = 20_000, layout: ChunkLayout = DEFAULT_LAYOUT,
+                 seq_base: int | None = None):
         self.client, self.keys, self.config_hash = client, keys, config_hash
         self.actor_id = actor_id
         self.maxlen = max(1, capacity // chunk_size)
         self.max_pending_rows = max_pending_rows
         self._pending: deque[tuple[int, bytes]] = deque()
         self._pending_rows = 0
-        # sequence numbers start from the wall clock so a restarted actor with the same id keeps
-        # counting upwards (the learner skips seq <= the last one seen from that actor)
-        self.seq = time.time_ns() // 1_000
+        self.layout = layout
+        # a chunk's seq is the index of its first row, counted from a base taken from the wall clock
+        # so a restarted actor with the same id keeps counting upwards (the learner skips
+        # seq <= the last one seen from that actor); tests pass seq_base=0
+        self.seq = time.time_ns() // 1_000 if seq_base is None else int(seq_base)
         self.sent = 0  # transitions acknowledged by Redis
         self.failures = 0
 
     def add_batch(self, batch: Mapping[str, np.ndarray], weights_version: int = 0) -> None:
-        self.seq += 1
         n = len(batch["reward"])
-        self._pending.append((n, encode_chunk(batch, self.config_hash, weights_version, self.actor_id, self.seq)))
+        self._pending.append((n, encode_chunk(batch, self.config_hash, weights_version, self.actor_id, self.seq,
+                                              self.layout)))
+        self.seq += n
         self._pending_rows += n
 
     @property
@@ -127,49 +216,21 @@ class RedisReplayWriter:
         return True
 
 
-class RedisReplaySource:
+class RedisReplaySource(ReplayIngest):
     """Learner side: reads the stream from a persisted offset into a local ReplayBuffer."""
 
     def __init__(self, client, keys: Keys, capacity: int, config_hash: str, offset: str = "0-0",
-                 heldout: ReplayBuffer | None = None, heldout_every: int = 20):
-        self.client, self.keys, self.config_hash = client, keys, config_hash
-        self.buffer = ReplayBuffer(capacity)
-        # rows whose (chunk seq + row) % heldout_every == 0 go to `heldout` (the predictor's
-        # curriculum is measured on data neither learner trains on)
-        self.heldout, self.heldout_every = heldout, heldout_every
+                 heldout: ReplayBuffer | None = None, heldout_every: int = 20,
+                 layout: ChunkLayout = DEFAULT_LAYOUT, schema: Mapping | None = None):
+        super().__init__(capacity, config_hash, heldout, heldout_every, layout, schema)
+        self.client, self.keys = client, keys
         self.offset = offset
-        self.received = 0
-        self.bad = 0
-        self.duplicates = 0
-        self.last_seq: dict[int, int] = {}
-        self.new_versions: list[int] = []  # weights version of each chunk since the consumer last took them
 
     def _ingest(self, entries) -> int:
         n = 0
         for entry_id, fields in entries:
             self.offset = entry_id.decode() if isinstance(entry_id, bytes) else entry_id
-            blob = fields.get(b"d", fields.get("d"))
-            try:
-                chunk = decode_chunk(blob, self.config_hash)
-            except DecodeError as e:
-                self.bad += 1
-                log.warning("skipping replay message %s: %s", self.offset, e)
-                continue
-            if chunk.seq <= self.last_seq.get(chunk.actor_id, 0):
-                self.duplicates += 1
-                continue
-            self.last_seq[chunk.actor_id] = chunk.seq
-            if self.heldout is not None:
-                held = (chunk.seq + np.arange(len(chunk))) % self.heldout_every == 0
-                if held.any():
-                    self.heldout.add_batch({k: v[held] for k, v in chunk.data.items()})
-                if (~held).any():
-                    self.buffer.add_batch({k: v[~held] for k, v in chunk.data.items()})
-            else:
-                self.buffer.add_batch(chunk.data)
-            self.new_versions.append(chunk.weights_version)
-            del self.new_versions[:-4096]
-            n += len(chunk)
+            n += self._ingest_blob(fields.get(b"d", fields.get("d")), self.offset)
         return n
 
     def rebuild(self, upto: str) -> int:
@@ -196,12 +257,6 @@ class RedisReplaySource:
             n += self._ingest(entries)
         self.received += n
         return n
-
-    def sample(self, batch_size: int, rng: np.random.Generator) -> TransitionBatch:
-        return self.buffer.sample(batch_size, rng)
-
-    def __len__(self) -> int:
-        return len(self.buffer)
 
     def stream_length(self) -> int:
         return int(self.client.xlen(self.keys.replay))

@@ -22,9 +22,10 @@ class InMemoryWeightStore:
         self._blob: bytes | None = None
         self.version = 0
         self.refused = 0
+        self.floor = 0  # a resumed publisher's last version: versions never go back
 
     def publish(self, tensors: dict[str, torch.Tensor], **meta) -> int:
-        self.version += 1
+        self.version = max(self.version, self.floor) + 1
         self._blob = encode_weights(tensors, self.version, self.config_hash, **meta)
         return self.version
 

@@ -1,35 +1,23 @@
 """``/act``: per-robot acting state and the batched step that answers many robots at once.
 
-Each robot (``robot_id``) has its own ``CRARAgent`` - the one acting function, used verbatim for
-sensing (real risk eq. 5-7, risk' eq. 25), the 3-scan stack, the previous action and the gated
-Risk Correction (Algorithm 1). Only the two networks are taken out of it and run batched over
-every robot in the batch: the risk predictor (``BatchRiskPredictor``) before
-``agent.observe`` (which receives the precomputed prediction through ``_PredictionSlot``), and
-the policy (``NumpyPolicy``) before ``agent.act(..., a_n=...)``.
-
-Observation for a robot that sends a raw scan (``crar_common.env.nav_env`` layout, float32[35]):
-    [0:30] lidar_sectors(clip(scan, l_min, l_max), n_alpha, l_max) / l_max
-    [30]   min(1, rho / rho_max)     rho_max: the config's EnvConfig.rho_max, the TRAINING
-                                     hall's diagonal (eq. 22), never the robot's building
-    [31]   phi / pi                  goal bearing wrapped to [-pi, pi), + = counter-clockwise
-    [32]   clip(v / v_max, 0, 1)     the robot's current velocity
-    [33]   clip(omega / omega_max, -1, 1)
-    [34]   risk', filled by agent.observe
+Each robot (``robot_id``) has a ``RobotState`` of the acting core (``crar_common.acting``): its
+3-scan stack, previous action, risk streak and corrector counters. A batch of calls is one
+``act_batch`` over those states - the same function, kernels and observation builder that
+actors and ``crar eval`` run - so a robot gets over REST exactly what evaluation computes.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from crar_common.agent import CRARAgent
-from crar_common.env.nav_env import OBS_DIM, lidar_sectors, robot_features
+from crar_common.acting.core import RobotState, act_batch, initial_state
+from crar_common.acting.observation import SensorInput
 from services.api.model import ModelHolder, ServedModel
 
 log = logging.getLogger("crar.api.acting")
@@ -38,11 +26,6 @@ MAX_ITEMS_PER_TICK = 256  # robots stepped per event-loop callback (bounds the l
 
 class ModelNotReady(RuntimeError):
     """No model loaded yet (a directory without a valid checkpoint, in follow mode)."""
-
-
-def wrap_angle(a: float) -> float:
-    """Radians to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(slots=True)
@@ -77,47 +60,20 @@ class StepResult:
                 "model_version": self.model_version}
 
 
-class _PredictionSlot:
-    """The agent's ``policy`` as far as ``CRARAgent.observe`` sees it: it hands back the
-    prediction the batch computed for this robot's stack just before the call, or (a batch of
-    one) runs the predictor on the stack and features observe passes."""
-
-    __slots__ = ("predictor", "value", "compute")
-
-    def __init__(self, has_predictor: bool) -> None:
-        self.predictor = True if has_predictor else None  # CRARAgent tests `is not None`
-        self.value: np.ndarray | None = None
-        self.compute = None  # BatchRiskPredictor for a batch of one
-
-    def predict_risk(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
-        if self.compute is not None:
-            pred, self.compute = self.compute, None
-            return pred.batch(scans[None], feats[None])[0]
-        value, self.value = self.value, None
-        if value is None:
-            raise RuntimeError("prediction slot read twice or never filled")
-        return value
-
-    def act_norm(self, obs, explore_std=0.0, rng=None):
-        raise RuntimeError("/act computes actions in batches; pass a_n to CRARAgent.act")
-
-
 @dataclass(slots=True)
-class RobotState:
-    agent: CRARAgent
-    slot: _PredictionSlot
+class RobotEntry:
+    state: RobotState
     config_hash: str
-    model_id: str
     last_seen: float
 
 
 class RobotRegistry:
-    """robot_id -> RobotState, least recently seen first; expired after ``ttl_s`` idle seconds,
+    """robot_id -> RobotEntry, least recently seen first; expired after ``ttl_s`` idle seconds,
     and the oldest dropped beyond ``max_robots``."""
 
     def __init__(self, ttl_s: float, max_robots: int) -> None:
         self.ttl_s, self.max_robots = ttl_s, max_robots
-        self._robots: OrderedDict[str, RobotState] = OrderedDict()
+        self._robots: OrderedDict[str, RobotEntry] = OrderedDict()
         self.expired = 0
         self.evicted = 0
 
@@ -134,21 +90,15 @@ class RobotRegistry:
             del robots[rid]
             self.expired += 1
 
-    def get(self, robot_id: str, model: ServedModel, now: float) -> RobotState:
+    def get(self, robot_id: str, model: ServedModel, now: float) -> RobotEntry:
         st = self._robots.get(robot_id)
         if st is None or st.config_hash != model.config_hash:
-            # a new robot, or a model with another config: a fresh agent (empty stack)
-            slot = _PredictionSlot(model.predictor is not None)
-            agent = CRARAgent(model.cfg, slot)
-            agent.set_trusted(model.trusted)
-            st = RobotState(agent, slot, model.config_hash, model.model_id, now)
+            # a new robot, or a model with another config: a fresh state (empty stack)
+            st = RobotEntry(initial_state(model.params), model.config_hash, now)
             self._robots[robot_id] = st
             if len(self._robots) > self.max_robots:
                 self._robots.popitem(last=False)
                 self.evicted += 1
-        elif st.model_id != model.model_id:  # new weights: the curriculum's trust may differ
-            st.agent.set_trusted(model.trusted)
-            st.model_id = model.model_id
         st.last_seen = now
         self._robots.move_to_end(robot_id)
         return st
@@ -157,67 +107,24 @@ class RobotRegistry:
         return self._robots.pop(robot_id, None) is not None
 
 
-def _next_stack(agent: CRARAgent, scan: np.ndarray) -> np.ndarray:
-    """The float32[3, 180] stack ``agent.observe(scan)`` is about to build (same rule: the first
-    frame of an episode is repeated to fill t-2, t-1)."""
-    tmp = deque(agent._scans, maxlen=3)  # noqa: SLF001 - the agent's documented 3-scan stack
-    if not tmp:
-        tmp.extend([scan, scan])
-    tmp.append(scan)
-    return np.stack(tmp)
-
-
-def build_observations(model: ServedModel, items: list[StepInput]) -> tuple[np.ndarray, np.ndarray]:
-    """(obs float32[B, 35] with risk' = 0, clipped scans float32[B, 180]) for a batch."""
-    r = model.cfg.env.robot
-    n = len(items)
-    if n > 1:
-        scans = np.stack([it.scan for it in items])
-        np.maximum(scans, r.l_min, out=scans)
-    else:
-        scans = np.maximum(items[0].scan, r.l_min)[None]
-    np.minimum(scans, r.l_max, out=scans)  # = np.clip(scan, l_min, l_max), without its wrapper cost
-    obs = np.zeros((n, OBS_DIM), np.float32)
-    obs[:, :30] = lidar_sectors(scans, r.n_alpha, r.l_max).reshape(n, -1) / r.l_max  # eq. (3), (22)
-    for i, it in enumerate(items):
-        o = obs[i]
-        o[30] = min(1.0, it.rho / model.rho_max)  # eq. (22)
-        o[31] = it.phi / math.pi  # eq. (23)
-        o[32] = min(max(it.v / r.v_max, 0.0), 1.0)  # eq. (24)
-        o[33] = min(max(it.omega / r.omega_max, -1.0), 1.0)
-    return obs, scans
-
-
 def step_batch(model: ServedModel, items: list[StepInput], registry: RobotRegistry,
                now: float) -> list[StepResult]:
-    """One control step for robots that are all distinct. Predictor and policy run once over
-    the batch; everything else is each robot's CRARAgent."""
-    r = model.cfg.env.robot
-    obs, scans = build_observations(model, items)
-    states = [registry.get(it.robot_id, model, now) for it in items]
-    for st, it in zip(states, items, strict=True):
+    """One control step for robots that are all distinct: one ``act_batch`` of the acting core."""
+    params = model.params
+    entries = [registry.get(it.robot_id, model, now) for it in items]
+    states = []
+    for e, it in zip(entries, items, strict=True):
+        st = e.state
         if it.reset:  # a new episode: empty stack, and the deploy-time correction re-armed (eq. 13)
-            st.agent.reset()
-            c = st.agent.corrector
-            c.load_state_dict({"k_eta": 0, "switched_off": False, "n_activations": c.n_activations,
-                               "enabled": c.enabled})
+            st = st.new_episode(rearm=True)
         if it.prev_scans is not None:  # the robot sent t-2, t-1 itself: they replace the stack
-            st.agent._scans.clear()  # noqa: SLF001
-            st.agent._scans.extend(np.clip(it.prev_scans, r.l_min, r.l_max))  # noqa: SLF001
-    idx = [i for i, st in enumerate(states) if st.agent.use_predictor]
-    if len(idx) == 1:
-        states[idx[0]].slot.compute = model.predictor
-    elif idx:
-        stacks = np.stack([_next_stack(states[i].agent, scans[i]) for i in idx])
-        feats = np.stack([robot_features(obs[i], scans[i], r.l_max) for i in idx])
-        pred = model.predictor.batch(stacks, feats)
-        for k, i in enumerate(idx):
-            states[i].slot.value = pred[k]
-    observed = [st.agent.observe(obs[i], scans[i], items[i].phi) for i, st in enumerate(states)]
-    a_n = model.policy(np.stack([o.obs for o in observed]) if len(observed) > 1 else observed[0].obs[None])
+            st = st.with_scans(it.prev_scans, params)
+        states.append(st)
+    inputs = [SensorInput(it.scan, it.rho, it.phi, it.v, it.omega) for it in items]
+    observed, results, states = act_batch(params, states, inputs, correct=[it.correct for it in items])
     out = []
-    for i, (st, o, it) in enumerate(zip(states, observed, items, strict=True)):
-        res = st.agent.act(o, correct=it.correct, a_n=a_n[i])
+    for e, st, o, res, it in zip(entries, states, observed, results, items, strict=True):
+        e.state = st
         out.append(StepResult(it.robot_id, float(res.action[0]), float(res.action[1]),
                               o.predicted.tolist(), float(o.risk_now), bool(res.corrected),
                               it.correct, model.model_id, model.version))

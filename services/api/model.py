@@ -1,8 +1,8 @@
 """The served model and its holder: load a checkpoint or Redis weights, swap atomically.
 
-A ``ServedModel`` is immutable once built: the run config, NumPy copies of the policy and the
-risk predictor (the batched fast paths ``/act`` runs), the curriculum's trusted horizons, and
-where the weights came from. ``ModelHolder.current`` is one attribute: a swap is a single
+A ``ServedModel`` is immutable once built: the acting core's ``ActingParams`` (the run config,
+the NumPy kernels ``crar eval`` runs too, the curriculum's trusted horizons, rho_max), and where
+the weights came from. ``ModelHolder.current`` is one attribute: a swap is a single
 assignment on the event loop thread, and a batch of ``/act`` calls reads it once, so every
 request is answered entirely by the old or entirely by the new model and none is dropped.
 
@@ -25,11 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from crar_common.agents.networks import FastRiskPredictor, PolicyNet
-from crar_common.agents.policy import InferencePolicy
-from crar_common.env.scene import load_scene
+from crar_common.acting.params import ActingParams, training_rho_max
 from crar_common.run_config import CRARConfig
 from crar_common.training import checkpoint as ckpt
 from crar_common.transport.codec import WeightsBlob
@@ -38,110 +35,38 @@ log = logging.getLogger("crar.api.model")
 N_BEAMS = 180  # the API's wire format; a checkpoint for another LiDAR is refused at load
 
 
-# ---------------------------------------------------------------------------- fast kernels
-class NumpyPolicy:
-    """PolicyNet as NumPy: obs float32[B, 35] -> normalised action float32[B, 2] in [-1, 1].
-
-    Same maths as ``PolicyNet.forward`` (Linear + ReLU hidden layers, Linear + tanh out); eager
-    torch spends ~150 us per call in dispatch on this machine, this ~20 us. Equal to torch
-    within float32 rounding (tests check 1e-5).
-    """
-
-    def __init__(self, net: PolicyNet) -> None:
-        linears = [m for m in net.net if isinstance(m, torch.nn.Linear)]
-        self.layers = [(m.weight.detach().numpy().T.astype(np.float32).copy(),
-                        m.bias.detach().numpy().astype(np.float32).copy()) for m in linears]
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        h = np.asarray(obs, np.float32)
-        for w, b in self.layers[:-1]:
-            h = h @ w
-            h += b
-            np.maximum(h, 0.0, out=h)
-        w, b = self.layers[-1]
-        out = h @ w
-        out += b
-        return np.tanh(out, out=out)
-
-
-class BatchRiskPredictor(FastRiskPredictor):
-    """``FastRiskPredictor``'s weights over a batch: scans float32[B, 3, 180] metres, feats
-    float32[B, 6] -> risk' float32[B, 3] in [0, 1].
-
-    Each convolution is one gather with precomputed indices (padding folded in: circular
-    indices wrap, zero padding reads an appended zero row) and one matmul, instead of
-    concatenate + sliding_window_view per call: about 4x less Python overhead at B = 1.
-    Equal to the torch forward within float32 rounding (tests check 1e-5).
-    """
-
-    def __init__(self, net) -> None:
-        super().__init__(net)
-        length = net.cfg.n_beams
-        self._gathers = []  # (index int[L_out, k], weight [k*C, out] in (tap, channel) order, bias)
-        for w, b in self.convs:
-            c_in = w.shape[0] // self.kernel
-            pos = np.arange(0, length + 2 * self.pad - self.kernel + 1, self.stride)[:, None] \
-                + np.arange(self.kernel)[None, :] - self.pad
-            if self.circular:
-                idx = pos % length
-            else:
-                idx = np.where((pos < 0) | (pos >= length), length, pos)
-            w_tc = w.reshape(c_in, self.kernel, -1).transpose(1, 0, 2).reshape(self.kernel * c_in, -1)
-            self._gathers.append((idx, np.ascontiguousarray(w_tc), b))
-            length = idx.shape[0]
-
-    def batch(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
-        h = np.asarray(scans, np.float32) * self.inv_l_max
-        np.maximum(h, 0.0, out=h)  # clip(h, 0, 1) without np.clip's wrapper cost
-        np.minimum(h, 1.0, out=h)
-        h = h.transpose(0, 2, 1)  # [B, L, C]
-        n = h.shape[0]
-        for idx, w, b in self._gathers:
-            if not self.circular:
-                h = np.concatenate([h, np.zeros((n, 1, h.shape[2]), np.float32)], axis=1)
-            win = h[:, idx]  # [B, L_out, k, C]
-            h = win.reshape(n, idx.shape[0], -1) @ w
-            h += b
-            np.maximum(h, 0.0, out=h)
-        g = h @ self.gate_w
-        g += self.gate_b
-        h = h / (1.0 + np.exp(-g))  # ScanAttention: h * sigmoid(gate(h))
-        length, c = h.shape[1], h.shape[2]
-        lp = length // self.pool
-        h = h[:, : lp * self.pool].reshape(n, lp, self.pool, c).max(axis=2)
-        s = h.reshape(n, -1) @ self.scan_w
-        s += self.scan_b
-        np.maximum(s, 0.0, out=s)
-        r = np.asarray(feats, np.float32)
-        for w, b in self.robot:
-            r = r @ w
-            r += b
-            np.maximum(r, 0.0, out=r)
-        z = np.concatenate([s, r], axis=1) @ self.fuse_w
-        z += self.fuse_b
-        np.maximum(z, 0.0, out=z)
-        out = z @ self.head_w
-        out += self.head_b
-        np.maximum(out, 0.0, out=out)
-        return np.minimum(out, 1.0, out=out)
-
-
 # ---------------------------------------------------------------------------- the model
 @dataclass(frozen=True)
 class ServedModel:
-    cfg: CRARConfig
-    config_hash: str
-    policy: NumpyPolicy
-    predictor: BatchRiskPredictor | None
-    trusted: tuple[bool, bool, bool]
+    params: ActingParams  # what the acting core runs
     version: int  # weights version (learner's counter)
     source: str  # "checkpoint" | "redis"
     model_id: str  # "ckpt-000040" or "redis:v17"
     checkpoint: str | None  # checkpoint name when source == "checkpoint"
-    rho_max: float  # metres, eq. (22): the training hall's diagonal (EnvConfig.rho_max)
     sigma_stage: int
     meta: dict[str, Any] = field(default_factory=dict, repr=False)  # small counters for /status
     loaded_at: float = field(default_factory=time.time)
+
+    @property
+    def cfg(self) -> CRARConfig:
+        return self.params.cfg
+
+    @property
+    def config_hash(self) -> str:
+        return self.params.cfg.hash
+
+    @property
+    def trusted(self) -> tuple[bool, bool, bool]:
+        return self.params.trusted
+
+    @property
+    def rho_max(self) -> float:
+        """metres, eq. (22): the training hall's diagonal (EnvConfig.rho_max)."""
+        return self.params.rho_max
+
+    @property
+    def predictor(self):
+        return self.params.predictor
 
     def info(self) -> dict[str, Any]:
         r = self.cfg.env.robot
@@ -162,53 +87,13 @@ def _check_config(cfg: CRARConfig, where: str) -> None:
         raise ValueError(f"{where}: made for a {r.n_beams}-beam LiDAR; this API serves {N_BEAMS} beams")
 
 
-def _build(cfg: CRARConfig, tensors: dict[str, torch.Tensor]) -> tuple[NumpyPolicy, BatchRiskPredictor | None]:
-    pol = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
-    try:
-        pol.load_state_dict(tensors)
-    except (KeyError, RuntimeError) as e:  # names or shapes that do not fit the config
-        raise ValueError(f"weights do not fit the config: {e}") from e
-    pred = BatchRiskPredictor(pol.predictor) if pol.predictor is not None else None
-    return NumpyPolicy(pol.net), pred
-
-
-def training_rho_max(cfg: CRARConfig, override: float | None = None) -> float:
-    """rho_max of eq. (22) the policy was trained with (metres): the config's ``env.rho_max``
-    (the training hall's diagonal, 72.1 m), else - a config that leaves it <= 0 - the training
-    scene's diagonal, as ``NavEnv`` does."""
-    if override is not None:
-        return float(override)
-    fixed = float(getattr(cfg.env, "rho_max", 0.0) or 0.0)
-    if fixed > 0:
-        return fixed
-    try:
-        return float(load_scene(cfg.train.scene).diagonal)
-    except (ValueError, OSError) as e:
-        raise ValueError(f"cannot load training scene {cfg.train.scene!r} for rho_max ({e}); "
-                         "set CRAR_RHO_MAX to its diagonal in metres") from e
-
-
-def _trusted(value, default=(False, False, False)) -> tuple[bool, bool, bool]:
-    try:
-        t = tuple(bool(x) for x in value)
-    except TypeError:
-        return tuple(default)
-    return t if len(t) == 3 else tuple(default)
-
-
 def load_checkpoint_model(path: Path, rho_max: float | None = None) -> ServedModel:
     """A verified checkpoint directory -> ServedModel. Raises ValueError when it is not usable."""
-    meta = ckpt.read_meta(path)  # verifies every file's checksum
-    try:
-        cfg = CRARConfig.from_dict(meta["config"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"{path}: meta.json has no usable config ({e})") from e
-    _check_config(cfg, str(path))
-    policy, predictor = _build(cfg, ckpt.load_weights(path))
-    return ServedModel(cfg=cfg, config_hash=cfg.hash, policy=policy, predictor=predictor,
-                       trusted=_trusted(meta.get("trusted")), version=int(meta.get("weights_version", 0)),
-                       source="checkpoint", model_id=path.name, checkpoint=path.name,
-                       rho_max=training_rho_max(cfg, rho_max), sigma_stage=int(meta.get("sigma_stage", 0)),
+    params, meta = ActingParams.from_checkpoint(path, rho_max)
+    _check_config(params.cfg, str(path))
+    name = Path(meta["path"]).name
+    return ServedModel(params=params, version=params.version, source="checkpoint", model_id=name, checkpoint=name,
+                       sigma_stage=int(meta.get("sigma_stage", 0)),
                        meta={k: meta[k] for k in ("episode", "updates", "env_steps") if k in meta})
 
 
@@ -216,14 +101,13 @@ def model_from_blob(cfg: CRARConfig, blob: WeightsBlob, rho_max: float,
                     previous: ServedModel | None = None) -> ServedModel:
     """Weights from the Redis weight store (made under ``cfg``: the store checked the hash).
     Trust and stage come with the blob, else from the model served before."""
-    policy, predictor = _build(cfg, blob.tensors)
     m = blob.meta or {}
     trusted0 = previous.trusted if previous is not None else (False, False, False)
     stage0 = previous.sigma_stage if previous is not None else 0
-    return ServedModel(cfg=cfg, config_hash=cfg.hash, policy=policy, predictor=predictor,
-                       trusted=_trusted(m.get("trusted"), trusted0), version=int(blob.version),
-                       source="redis", model_id=f"redis:v{int(blob.version)}", checkpoint=None,
-                       rho_max=rho_max, sigma_stage=int(m.get("sigma_stage", stage0)),
+    params = ActingParams.from_weights(cfg, blob.tensors, m.get("trusted", trusted0), int(blob.version), rho_max)
+    return ServedModel(params=params, version=int(blob.version), source="redis",
+                       model_id=f"redis:v{int(blob.version)}", checkpoint=None,
+                       sigma_stage=int(m.get("sigma_stage", stage0)),
                        meta={"updates": m["updates"]} if "updates" in m else {})
 
 

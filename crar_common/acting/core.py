@@ -1,0 +1,207 @@
+"""The acting core: one batched, pure step from (parameters, per-robot state, raw sensor data) to
+(actions, new state, risk diagnostics). Actors, ``crar eval``, ``/act`` and ``/act/batch``, the
+Python API and the one-robot wrapper ``CRARAgent`` all call it.
+
+A step is two halves, because training needs s_{t+1} (with risk' filled) before it acts on it:
+
+    obs, states = observe_batch(params, states, inputs)      # real risk (eq. 5-7), prediction,
+                                                             # risk' (eq. 25) into s_t (eq. 26)
+    results, states = decide_batch(params, states, obs)      # TD3 policy, then Algorithm 1
+                                                             # (eq. 11-19) and eq. (28)'s risk term
+
+Nothing is mutated: each call returns new ``RobotState`` objects. The networks run once over the
+batch (``crar_common.agents.kernels``); everything else is per robot, in input order, so a robot
+gets the same numbers whether it is stepped alone or in a batch of the same size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from crar_common.acting.observation import (
+    RISK,
+    SensorInput,
+    build_observations,
+    clip_scan,
+    robot_features,
+)
+from crar_common.acting.params import ActingParams
+from crar_common.agents.policy import to_norm_action
+from crar_common.risk.gate import GateResult, RiskCorrector, risk_penalty, state_risk
+from crar_common.risk.real_risk import compute_real_risk_norm
+
+N_FRAMES = 3  # the predictor's scan stack: t-2, t-1, t (Sec. IV-A)
+_NO_TRUST = (False, False, False)
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    """Everything the core remembers about one robot between steps."""
+
+    scans: tuple[np.ndarray, ...] = ()  # up to 3 clipped float32[n_beams] frames, oldest first
+    v_prev: float = 0.0  # m/s executed at t-1 (eq. 16-17)
+    omega_prev: float = 0.0  # rad/s executed at t-1
+    risk_streak: int = 0  # consecutive steps with risk^{t+sigma} >= [k_risk] (eq. 28)
+    k_eta: int = 0  # eq. (13)-(14)
+    switched_off: bool = False  # eq. (13): k_eta passed [k_eta], pi = pi* for good
+    n_activations: int = 0  # corrections so far
+    correction: bool = True  # the Risk Correction module may fire for this robot
+
+    def new_episode(self, rearm: bool = False) -> RobotState:
+        """Empty stack, zero previous action and streak. The corrector's counters carry over
+        (training: the gate learns across episodes); ``rearm`` zeroes k_eta (a deployed robot)."""
+        s = replace(self, scans=(), v_prev=0.0, omega_prev=0.0, risk_streak=0)
+        return replace(s, k_eta=0, switched_off=False) if rearm else s
+
+    def with_scans(self, scans: np.ndarray, params: ActingParams) -> RobotState:
+        """Replace the stack with frames float[k, n_beams] metres (t-2, t-1 sent by a robot)."""
+        return replace(self, scans=tuple(clip_scan(np.asarray(scans), params.cfg.env.robot)[-N_FRAMES:]))
+
+    def corrector(self, params: ActingParams) -> RiskCorrector:
+        """A RiskCorrector holding this state's counters (a copy: deciding on it changes nothing here)."""
+        c = RiskCorrector(params.cfg.risk, enabled=self.correction)
+        c.k_eta, c.switched_off, c.n_activations = self.k_eta, self.switched_off, self.n_activations
+        return c
+
+    def corrector_state(self) -> dict:
+        return {"k_eta": self.k_eta, "switched_off": self.switched_off, "n_activations": self.n_activations,
+                "enabled": self.correction}
+
+
+def initial_state(params: ActingParams, correction: bool | None = None) -> RobotState:
+    """A robot before its first step; ``correction`` defaults to the variant's (Table III/IV)."""
+    return RobotState(correction=bool(params.cfg.variant.correction if correction is None else correction))
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """s_t with the risk slot filled, and what the risk modules computed for it."""
+
+    obs: np.ndarray  # float32[obs_dim], obs[RISK] = risk'
+    scan: np.ndarray  # float32[n_beams] metres at t, clipped to [l_min, l_max]
+    scans: np.ndarray  # float32[3, n_beams]: t-2, t-1, t
+    feats: np.ndarray  # float32[6] the predictor's robot features
+    risk_now: float  # normalised real risk at t (eq. 5-7, 25)
+    predicted: np.ndarray  # float32[3] normalised predicted risk at t+1..t+3 (zeros without predictor)
+    goal_bearing: float  # rad, + = counter-clockwise
+
+
+@dataclass(frozen=True, slots=True)
+class ActResult:
+    action: np.ndarray  # float32[2] (v m/s, omega rad/s) to execute
+    action_norm: np.ndarray  # float32[2] the executed action in the networks' [-1, 1] space (replay)
+    policy_action: np.ndarray  # float32[2] what the policy proposed, exploration included (m/s, rad/s)
+    corrected: bool
+    gate: GateResult | None
+    risk_penalty: float  # eq. (28) risk term for this step (0 when the variant has none)
+    risk_sigma: int
+
+
+def _trusted(params: ActingParams) -> tuple[bool, ...]:
+    return params.trusted if params.use_predictor else _NO_TRUST
+
+
+def observe_batch(params: ActingParams, states: Sequence[RobotState],
+                  inputs: Sequence[SensorInput]) -> tuple[list[Observation], list[RobotState]]:
+    """Build s_t for each robot from its raw data and push its scan onto its stack."""
+    cfg, robot = params.cfg, params.cfg.env.robot
+    n = len(inputs)
+    scans = clip_scan(np.stack([np.asarray(x.scan, np.float32) for x in inputs]) if n > 1
+                      else np.asarray(inputs[0].scan, np.float32)[None], robot)
+    obs = build_observations(scans, [x.rho for x in inputs], [x.phi for x in inputs], [x.v for x in inputs],
+                             [x.omega for x in inputs], robot, params.rho_max)
+    stacks = []
+    for st, scan in zip(states, scans, strict=True):
+        frames = st.scans if st.scans else (scan, scan)  # first frame of an episode fills t-2, t-1
+        stacks.append(np.stack((*frames, scan)[-N_FRAMES:]))
+    feats = [robot_features(obs[i], scans[i], robot.l_max) for i in range(n)]
+    if params.use_predictor:
+        predicted = params.predictor.batch(np.stack(stacks), np.stack(feats))
+    else:
+        predicted = np.zeros((n, 3), np.float32)
+    trusted = _trusted(params)
+    out, new = [], []
+    for i, (st, x) in enumerate(zip(states, inputs, strict=True)):
+        risk_now = compute_real_risk_norm(scans[i], cfg.risk)
+        obs[i, RISK] = state_risk(risk_now, predicted[i], trusted, cfg.variant.state_risk)  # eq. (25)
+        out.append(Observation(obs[i], scans[i], stacks[i], feats[i], float(risk_now), predicted[i],
+                               float(x.phi)))
+        new.append(replace(st, scans=tuple(stacks[i])))
+    return out, new
+
+
+def decide_batch(params: ActingParams, states: Sequence[RobotState], observations: Sequence[Observation], *,
+                 explore_std: float = 0.0, rng: np.random.Generator | None = None,
+                 a_n: Sequence[np.ndarray | None] | None = None,
+                 correct: bool | Sequence[bool] = True) -> tuple[list[ActResult], list[RobotState]]:
+    """The policy's action for each robot, then Algorithm 1 and the risk term of eq. (28).
+
+    ``explore_std`` > 0 adds N(0, std^2) noise in normalised units from ``rng``, robot by robot
+    in input order; ``a_n[i]`` replaces robot i's policy action (uniform warm-up exploration);
+    ``correct`` False bypasses the correction (evaluation of the learned policy alone).
+    """
+    n = len(observations)
+    given = list(a_n) if a_n is not None else [None] * n
+    need = [i for i in range(n) if given[i] is None]
+    pol = params.policy(np.stack([observations[i].obs for i in need])) if need else None
+    proposed: list[np.ndarray] = list(given)
+    for k, i in enumerate(need):
+        a = pol[k]
+        if explore_std > 0.0:
+            if rng is None:
+                raise ValueError("exploration needs an explicit rng (np.random.Generator)")
+            a = np.clip(a + rng.normal(0.0, explore_std, a.shape), -1.0, 1.0).astype(np.float32)
+        proposed[i] = a
+    flags = [bool(correct)] * n if isinstance(correct, bool | np.bool_) else [bool(c) for c in correct]
+    out, new = [], []
+    for i in range(n):
+        res, st = _decide_one(params, states[i], observations[i], proposed[i], flags[i])
+        out.append(res)
+        new.append(st)
+    return out, new
+
+
+def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.ndarray, correct: bool) -> tuple[ActResult, RobotState]:
+    cfg, r = params.cfg, params.cfg.env.robot
+    v = float((a_n[0] + 1.0) * 0.5 * r.v_max)
+    omega = float(a_n[1] * r.omega_max)
+    trusted = _trusted(params)
+    gate = None
+    counters = {}
+    corrector = st.corrector(params)
+    if correct and corrector.active():
+        gate = corrector.decide(o.risk_now, o.predicted, trusted, o.scan, o.goal_bearing, v, omega,
+                                st.v_prev, st.omega_prev)
+        counters = {"k_eta": corrector.k_eta, "switched_off": corrector.switched_off,
+                    "n_activations": corrector.n_activations}
+    corrected = gate is not None and gate.activated
+    action = np.array([gate.v, gate.omega] if corrected else [v, omega], dtype=np.float32)
+    penalty, sigma, streak = 0.0, 0, st.risk_streak
+    if cfg.variant.risk_reward:  # eq. (28): consecutive steps with risk^{t+sigma} >= [k_risk]
+        over = _risk_sigma(o, trusted, cfg.risk.k_risk)
+        streak = streak + 1 if over is not None else 0
+        sigma = over or 0
+        penalty = risk_penalty(streak, sigma, cfg.env.reward.r_risk, cfg.env.reward.t_cons)
+    new = replace(st, v_prev=float(action[0]), omega_prev=float(action[1]), risk_streak=streak, **counters)
+    return ActResult(action=action, action_norm=to_norm_action(action, r.v_max, r.omega_max),
+                     policy_action=np.array([v, omega], dtype=np.float32), corrected=corrected, gate=gate, risk_penalty=penalty,
+                     risk_sigma=sigma), new
+
+
+def _risk_sigma(o: Observation, trusted: Sequence[bool], k: float) -> int | None:
+    """The horizon whose risk is at or over [k_risk]: the farthest trusted prediction, else 0 for
+    the real risk now, else None (the same order as Algorithm 1)."""
+    for s in (2, 1, 0):
+        if trusted[s] and o.predicted[s] >= k:
+            return s + 1
+    return 0 if o.risk_now >= k else None
+
+
+def act_batch(params: ActingParams, states: Sequence[RobotState], inputs: Sequence[SensorInput], **kw):
+    """observe_batch then decide_batch: (observations, results, new states)."""
+    obs, states = observe_batch(params, states, inputs)
+    res, states = decide_batch(params, states, obs, **kw)
+    return obs, res, states

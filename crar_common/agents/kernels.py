@@ -1,0 +1,102 @@
+"""The acting kernels: NumPy copies of PolicyNet and RiskPredictorNet over a batch.
+
+Every acting path (actors, ``crar eval``, ``/act``, the Python API) runs these, so the numbers a
+robot gets over REST are the numbers evaluation measured (bit for bit at equal batch size).
+Hand-written rather than torch: eager torch spends ~150 us per call in dispatch on this machine
+for these tiny nets, NumPy ~20 us. Equal to the torch forward within float32 rounding (tests
+check 1e-5); ``crar export --onnx`` writes the torch graph, which agrees to the same tolerance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from crar_common.agents.networks import FastRiskPredictor, PolicyNet
+
+
+class NumpyPolicy:
+    """PolicyNet as NumPy: obs float32[B, 35] -> normalised action float32[B, 2] in [-1, 1].
+
+    Same maths as ``PolicyNet.forward`` (Linear + ReLU hidden layers, Linear + tanh out); eager
+    torch spends ~150 us per call in dispatch on this machine, this ~20 us. Equal to torch
+    within float32 rounding (tests check 1e-5).
+    """
+
+    def __init__(self, net: PolicyNet) -> None:
+        linears = [m for m in net.net if isinstance(m, torch.nn.Linear)]
+        self.layers = [(m.weight.detach().numpy().T.astype(np.float32).copy(),
+                        m.bias.detach().numpy().astype(np.float32).copy()) for m in linears]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        h = np.asarray(obs, np.float32)
+        for w, b in self.layers[:-1]:
+            h = h @ w
+            h += b
+            np.maximum(h, 0.0, out=h)
+        w, b = self.layers[-1]
+        out = h @ w
+        out += b
+        return np.tanh(out, out=out)
+
+
+class BatchRiskPredictor(FastRiskPredictor):
+    """``FastRiskPredictor``'s weights over a batch: scans float32[B, 3, 180] metres, feats
+    float32[B, 6] -> risk' float32[B, 3] in [0, 1].
+
+    Each convolution is one gather with precomputed indices (padding folded in: circular
+    indices wrap, zero padding reads an appended zero row) and one matmul, instead of
+    concatenate + sliding_window_view per call: about 4x less Python overhead at B = 1.
+    Equal to the torch forward within float32 rounding (tests check 1e-5).
+    """
+
+    def __init__(self, net) -> None:
+        super().__init__(net)
+        length = net.cfg.n_beams
+        self._gathers = []  # (index int[L_out, k], weight [k*C, out] in (tap, channel) order, bias)
+        for w, b in self.convs:
+            c_in = w.shape[0] // self.kernel
+            pos = np.arange(0, length + 2 * self.pad - self.kernel + 1, self.stride)[:, None] \
+                + np.arange(self.kernel)[None, :] - self.pad
+            if self.circular:
+                idx = pos % length
+            else:
+                idx = np.where((pos < 0) | (pos >= length), length, pos)
+            w_tc = w.reshape(c_in, self.kernel, -1).transpose(1, 0, 2).reshape(self.kernel * c_in, -1)
+            self._gathers.append((idx, np.ascontiguousarray(w_tc), b))
+            length = idx.shape[0]
+
+    def batch(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
+        h = np.asarray(scans, np.float32) * self.inv_l_max
+        np.maximum(h, 0.0, out=h)  # clip(h, 0, 1) without np.clip's wrapper cost
+        np.minimum(h, 1.0, out=h)
+        h = h.transpose(0, 2, 1)  # [B, L, C]
+        n = h.shape[0]
+        for idx, w, b in self._gathers:
+            if not self.circular:
+                h = np.concatenate([h, np.zeros((n, 1, h.shape[2]), np.float32)], axis=1)
+            win = h[:, idx]  # [B, L_out, k, C]
+            h = win.reshape(n, idx.shape[0], -1) @ w
+            h += b
+            np.maximum(h, 0.0, out=h)
+        g = h @ self.gate_w
+        g += self.gate_b
+        h = h / (1.0 + np.exp(-g))  # ScanAttention: h * sigmoid(gate(h))
+        length, c = h.shape[1], h.shape[2]
+        lp = length // self.pool
+        h = h[:, : lp * self.pool].reshape(n, lp, self.pool, c).max(axis=2)
+        s = h.reshape(n, -1) @ self.scan_w
+        s += self.scan_b
+        np.maximum(s, 0.0, out=s)
+        r = np.asarray(feats, np.float32)
+        for w, b in self.robot:
+            r = r @ w
+            r += b
+            np.maximum(r, 0.0, out=r)
+        z = np.concatenate([s, r], axis=1) @ self.fuse_w
+        z += self.fuse_b
+        np.maximum(z, 0.0, out=z)
+        out = z @ self.head_w
+        out += self.head_b
+        np.maximum(out, 0.0, out=out)
+        return np.minimum(out, 1.0, out=out)
