@@ -35,6 +35,11 @@ class RobotConfig:
         return self.n_beams // self.n_alpha
 
     @property
+    def obs_dim(self) -> int:
+        """Length of the state s_t (eq. 26): the sectors + rho', phi', v', omega', risk'."""
+        return self.n_sectors + 5
+
+    @property
     def max_d(self) -> float:
         """max(d): the largest distance covered in one step (eq. 31)."""
         return self.v_max * self.dt

@@ -78,6 +78,20 @@ class CRARConfig:
     variant: VariantConfig = field(default_factory=VariantConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    def __post_init__(self) -> None:
+        """The sensor and action limits belong to ``env.robot`` (Table I); the copies the risk
+        modules, the predictor, the networks and the reward read are derived from it here, so
+        a config for another LiDAR or robot is consistent by construction. A value that already
+        agrees (within float rounding) is left as stored, so existing configs keep their hash."""
+        r = self.env.robot
+        risk = _agree(self.risk, n_beams=r.n_beams, l_min=r.l_min, l_max=r.l_max, v_max=r.v_max,
+                      omega_max=r.omega_max)
+        reward = _agree(self.env.reward, l_crit=risk.l_crit)  # eq. (7), (32): one l_crit = k_crit * l_max
+        object.__setattr__(self, "risk", risk)
+        object.__setattr__(self, "env", _agree(self.env, reward=reward))
+        object.__setattr__(self, "predictor", _agree(self.predictor, n_beams=r.n_beams, l_max=r.l_max))
+        object.__setattr__(self, "td3", _agree(self.td3, obs_dim=r.obs_dim))
+
     @property
     def hash(self) -> str:
         return config_hash(self)
@@ -88,6 +102,18 @@ class CRARConfig:
     @classmethod
     def from_dict(cls, d: dict) -> CRARConfig:
         return from_dict(cls, d)
+
+
+def _agree(obj, **want):
+    """``obj`` with the given fields set, keeping the stored value where it already agrees."""
+    diff = {k: v for k, v in want.items() if not _close(getattr(obj, k), v)}
+    return replace(obj, **diff) if diff else obj
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(b)))
+    return a == b
 
 
 def make_config(variant: str = "crar", **train_overrides) -> CRARConfig:

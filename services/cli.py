@@ -8,6 +8,10 @@ from typing import Annotated
 
 import typer
 
+from crar_common.run_config import VARIANTS, TrainConfig
+
+_T = TrainConfig()  # the CLI's training defaults are the config's (tests/test_cli_config.py checks)
+_VARIANTS = " | ".join(VARIANTS)
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="crar: CRAR risk-aware mapless navigation - simulate, train, evaluate, serve.")
 
@@ -72,17 +76,18 @@ def render_cmd(
 @app.command("train")
 def train_cmd(
     local: Annotated[bool, typer.Option("--local/--distributed", help="single process (default)")] = True,
-    variant: Annotated[str, typer.Option(help="crar | td3 | ddpg | crar-rc | crar-rs | crar-sc | crar-d | sesn | o-td3")] = "crar",
-    scene: Annotated[str, typer.Option()] = "train",
-    episodes: Annotated[int, typer.Option(min=1)] = 1000,
-    seed: Annotated[int, typer.Option()] = 0,
+    variant: Annotated[str, typer.Option(help=_VARIANTS)] = "crar",
+    scene: Annotated[str, typer.Option()] = _T.scene,
+    episodes: Annotated[int, typer.Option(min=1)] = _T.episodes,
+    seed: Annotated[int, typer.Option()] = _T.seed,
     run_dir: Annotated[Path | None, typer.Option(help="default runs/<variant>-s<seed>")] = None,
     resume: Annotated[bool, typer.Option(help="continue from the newest valid checkpoint in run-dir")] = False,
     save_replay: Annotated[bool, typer.Option(help="store the replay in checkpoints (exact resume)")] = False,
-    utd: Annotated[float | None, typer.Option(help="learner updates per env step")] = None,
-    eval_every: Annotated[int | None, typer.Option(help="episodes between evaluations on test1 (0: never)")] = None,
-    checkpoint_every: Annotated[int | None, typer.Option()] = None,
-    torch_threads: Annotated[int | None, typer.Option(help="torch CPU threads (default 2)")] = None,
+    utd: Annotated[float | None, typer.Option(help=f"learner updates per env step (default {_T.utd})")] = None,
+    eval_every: Annotated[int | None, typer.Option(
+        help=f"episodes between evaluations on {_T.eval_scene} (0: never; default {_T.eval_every})")] = None,
+    checkpoint_every: Annotated[int | None, typer.Option(help=f"episodes (default {_T.checkpoint_every})")] = None,
+    torch_threads: Annotated[int | None, typer.Option(help=f"torch CPU threads (default {_T.torch_threads})")] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
 ) -> None:
     """Train a policy. --local runs env, acting function and learners in this process."""
@@ -121,6 +126,22 @@ def train_cmd(
         trainer.close()
     typer.echo(json.dumps(summary, default=float))
     typer.echo(f"checkpoints in {run_dir / 'checkpoints'}; evaluate with: crar eval --policy {run_dir} --scene test1")
+
+
+@app.command("export")
+def export_cmd(
+    onnx: Annotated[Path, typer.Option("--onnx", help="write policy.onnx, risk_predictor.onnx, constants.json here")],
+    checkpoint: Annotated[str, typer.Option(help="a checkpoint, run dir or shipped model")] = "models/crar-s0",
+) -> None:
+    """The policy and risk predictor as ONNX files for robots that run onnxruntime (README)."""
+    from crar_common.export import export_onnx
+
+    try:
+        files = export_onnx(checkpoint, onnx)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--checkpoint") from e
+    for f in files.values():
+        typer.echo(f"wrote {f}")
 
 
 @app.command("risk-map")

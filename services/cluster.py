@@ -39,10 +39,12 @@ def summary(url: str, run_id: str) -> dict:
     import redis
 
     from crar_common.transport.keys import Keys
+    from crar_common.transport.status import StatusBoard
 
     c, k = redis.Redis.from_url(url, socket_timeout=2), Keys(run_id)
-    st = json.loads(c.get(k.learner_status) or "{}")
-    actors = {a.decode(): json.loads(v) for a, v in c.hgetall(k.actors).items()}
+    cluster = StatusBoard(c, k).read_cluster()
+    st = cluster["learner"] or {}
+    actors = {a["actor_id"]: a for a in cluster["actors"]}
     produced = sum(int(v) for v in c.hgetall(k.produced).values())
     return {"updates": st.get("updates", 0), "received": st.get("received", 0), "produced": produced,
             "weights_version": st.get("weights_version", 0), "sigma_stage": st.get("sigma_stage", 0),

@@ -13,6 +13,8 @@ from urllib.parse import urlparse
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from crar_common.run_config import TrainConfig
+
 log = logging.getLogger("crar")
 
 
@@ -44,25 +46,36 @@ def algorithm_config(config_file: Path | None, variant: str, seed: int, scene: s
     return make_config(variant, seed=seed, scene=scene, utd=utd)
 
 
-class CommonSettings(BaseSettings):
+def check_redis_url(v: str) -> str:
+    u = urlparse(v)
+    if u.scheme not in ("redis", "rediss", "unix") or (u.scheme != "unix" and not u.hostname):
+        raise ValueError(f"CRAR_REDIS_URL must look like redis://host:port/db, got {v!r}")
+    return v
+
+
+_T = TrainConfig()
+
+
+class SettingsBase(BaseSettings):
+    """What every crar process reads (``CRAR_`` variables): the run's namespace and the algorithm
+    config, whose defaults are the config dataclasses' (so actor, learner and API agree on the hash)."""
+
     model_config = SettingsConfigDict(env_prefix="CRAR_", extra="ignore")
 
-    redis_url: str = "redis://127.0.0.1:6379/0"
-    run_id: str = "default"
+    run_id: str = Field("default", description="CRAR_RUN_ID: Redis key namespace")
     variant: str = "crar"
-    seed: int = 0
-    scene: str = "train"
-    utd: float = Field(0.5, gt=0)
+    seed: int = _T.seed
+    scene: str = _T.scene
+    utd: float = Field(_T.utd, gt=0)
     config_file: Path | None = None  # a CRARConfig as JSON; replaces variant/seed/scene/utd
-    redis_wait_s: float = Field(30.0, ge=0)  # how long to wait for Redis at start
     log_level: str = "INFO"
 
-    @field_validator("redis_url")
+    @field_validator("run_id")
     @classmethod
-    def _url(cls, v: str) -> str:
-        u = urlparse(v)
-        if u.scheme not in ("redis", "rediss", "unix") or (u.scheme != "unix" and not u.hostname):
-            raise ValueError(f"CRAR_REDIS_URL must look like redis://host:port/db, got {v!r}")
+    def _run_id(cls, v: str) -> str:
+        from crar_common.transport.keys import Keys
+
+        Keys(v)  # raises ValueError with the allowed alphabet
         return v
 
     @field_validator("variant")
@@ -71,7 +84,20 @@ class CommonSettings(BaseSettings):
         return check_variant(v)
 
     def algorithm_config(self):
+        """The CRARConfig, built the same way by every process (same hash)."""
         return algorithm_config(self.config_file, self.variant, self.seed, self.scene, self.utd)
+
+
+class CommonSettings(SettingsBase):
+    """The actor's and the learner's: a Redis they cannot run without."""
+
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    redis_wait_s: float = Field(30.0, ge=0)  # how long to wait for Redis at start
+
+    @field_validator("redis_url")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        return check_redis_url(v)
 
 
 def build_settings(cls, flags: dict):

@@ -44,3 +44,26 @@ def redis_client(redis_server):
     client = redis.Redis.from_url(redis_server.url, socket_timeout=5)
     yield client
     client.close()
+
+
+# ---------------------------------------------------------------------------- API test checkpoints
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    from tests.api_support import make_run_dir
+
+    return make_run_dir(tmp_path_factory.mktemp("run"))
+
+
+@pytest.fixture(scope="module")
+def trusted_ckpt(run_dir, tmp_path_factory):
+    from tests.api_support import make_trusted_ckpt
+
+    return make_trusted_ckpt(run_dir, tmp_path_factory.mktemp("trusted"))
+
+
+@pytest.fixture(scope="module")
+def server(run_dir):
+    from tests.api_support import TOKEN, LiveServer
+
+    with LiveServer(checkpoint=run_dir, api_token=TOKEN, max_body_bytes=65536, poll_s=0.2) as srv:
+        yield srv

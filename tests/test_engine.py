@@ -83,13 +83,23 @@ def test_replay_schema_follows_the_config():
     from crar_common.config import EnvConfig, RobotConfig
 
     cfg = tiny_config("crar")
-    robot = RobotConfig(n_beams=120, n_alpha=6)
+    robot = RobotConfig(n_beams=300, n_alpha=6, l_max=8.0)  # 300 / 20 score-grid columns = 15 beams each
     cfg = dataclasses.replace(cfg, env=EnvConfig(robot=robot))
     kw = schema_kwargs(cfg)
-    assert kw["obs_dim"] == 120 // 6 + 5 == 25 and kw["n_beams"] == 120
+    assert kw["obs_dim"] == 300 // 6 + 5 == 55 and kw["n_beams"] == 300
     layout = ChunkLayout.for_config(cfg)
-    # obs 25 + action 2 + reward 1 + next_obs 25 + feats 6 + labels 3 floats; 2 + 3 bools; scans 3x120 fp16; i64
-    assert layout.row_bytes == 4 * (25 + 2 + 1 + 25 + 6 + 3) + 2 + 3 + 2 * 3 * 120 + 8
+    # obs 55 + action 2 + reward 1 + next_obs 55 + feats 6 + labels 3 floats; 2 + 3 bools; scans 3x300 fp16; i64
+    assert layout.row_bytes == 4 * (55 + 2 + 1 + 55 + 6 + 3) + 2 + 3 + 2 * 3 * 300 + 8
+    # the sensor limits the risk modules, the predictor, the networks and the reward read follow the robot
+    assert (cfg.risk.n_beams, cfg.risk.l_max, cfg.predictor.n_beams, cfg.predictor.l_max) == (300, 8.0, 300, 8.0)
+    assert cfg.td3.obs_dim == 55 and cfg.env.reward.l_crit == pytest.approx(cfg.risk.k_crit * 8.0)
+    # the paper's config is stored as it was: the shipped models' hash holds
+    import json
+
+    meta = json.loads(open(f"{MODEL}/meta.json").read())
+    from crar_common.run_config import CRARConfig
+
+    assert CRARConfig.from_dict(meta["config"]).hash == meta["config_hash"]
 
 
 @pytest.mark.parametrize("variant", ["crar", "td3"])
@@ -138,7 +148,7 @@ def test_rest_and_crar_eval_agree_bit_for_bit_on_test_env_2():
     from crar_common.env.nav_env import NavEnv
     from crar_common.env.scene import episode_seed
     from crar_common.evaluation import run_episode
-    from tests.test_api import LiveServer
+    from tests.api_support import LiveServer
 
     rec = _Recording(MODEL)
     env = NavEnv("test2", rec.env_config)
@@ -184,3 +194,32 @@ def test_the_api_process_imports_no_simulator(tmp_path):
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_navigator_drives_an_episode_like_crar_eval():
+    """The Python API on raw sensor data (no simulator inside it) gives `crar eval`'s actions."""
+    from crar_common.env.nav_env import NavEnv
+    from crar_common.env.scene import episode_seed
+    from crar_common.evaluation import run_episode
+    from crar_common.navigator import Navigator
+
+    rec = _Recording(MODEL)
+    env = NavEnv("test1", rec.env_config)
+    seed = episode_seed(0, 1)
+    run_episode(env, rec, seed)
+    nav = Navigator.load(MODEL)
+    obs, info = env.reset(seed=seed)
+    got = []
+    while True:
+        v, omega = info["velocity"]
+        cmd = nav.act(info["scan"], info["goal_distance"], info["goal_bearing"], v, omega)
+        got.append((cmd.v, cmd.omega))
+        obs, _, term, trunc, info = env.step([cmd.v, cmd.omega])
+        if term or trunc:
+            break
+    env.close()
+    assert got == rec.actions
+    with pytest.raises(ValueError, match="180 ranges"):
+        nav.act([1.0] * 90, 3.0, 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        nav.act([float("nan")] * 180, 3.0, 0.0)

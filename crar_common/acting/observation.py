@@ -29,7 +29,7 @@ N_FEATS = 6  # the predictor's robot branch (Sec. IV-A), see robot_features
 
 def obs_dim(robot: RobotConfig) -> int:
     """Length of s_t for this LiDAR: n_sectors + 5 (eq. 26)."""
-    return robot.n_sectors + N_EXTRA
+    return robot.obs_dim
 
 
 def slot(index: int, robot: RobotConfig) -> int:

@@ -34,7 +34,7 @@ class TD3Config:
 
     # paper: CRAR builds on TD3; CRAR-D (Table IV) and the DDPG baseline use "ddpg"
     algo: str = "td3"
-    obs_dim: int = 35  # paper eq. (26): 30 sectors + rho', phi', v', omega', risk'
+    obs_dim: int = 35  # paper eq. (26): 30 sectors + rho', phi', v', omega', risk' (derived by CRARConfig)
     act_dim: int = 2  # paper Sec. IV-D-2: (v, omega)
     # chosen: paper gives no width; public nav code uses 400-300..800-600, 256-256 keeps an update
     #  at batch 512 within budget on 2 CPU cores
@@ -92,11 +92,12 @@ class PredictorConfig:
 
     # --- inputs / outputs
     n_frames: int = 3  # paper Sec. IV-A: scans at t-2, t-1, t
-    n_beams: int = 180  # paper Table I: N_l
+    n_beams: int = 180  # paper Table I: N_l (CRARConfig derives it from env.robot)
     # paper Sec. IV-A: v', omega', rho', phi', nearest-obstacle distance / l_max, bearing / pi
     n_feats: int = 6
     n_horizons: int = 3  # PAPER_NOTES item 4: one head per sigma = 1..3
-    # paper Table I; scans enter the net in metres and are divided by l_max inside it
+    # paper Table I; scans enter the net in metres and are divided by l_max inside it (derived
+    # from env.robot by CRARConfig)
     l_max: float = 3.5
     # --- obstacle feature channel
     conv_channels: tuple[int, ...] = (8, 16)  # paper Sec. IV-A: two Conv1d with 8 and 16 filters

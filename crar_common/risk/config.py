@@ -17,7 +17,7 @@ from crar_common.config import RobotConfig, register_config
 @register_config
 @dataclass(frozen=True)
 class RiskConfig:
-    # ---- sensor and action limits (Table I; copied from RobotConfig) ----
+    # ---- sensor and action limits (Table I): CRARConfig derives them from env.robot ----
     n_beams: int = RobotConfig.n_beams  # N_l = 180, Table I; beam k at +2k deg CCW
     l_min: float = RobotConfig.l_min  # m, Table I
     l_max: float = RobotConfig.l_max  # m, Table I

@@ -9,8 +9,10 @@ import threading
 from pydantic import Field
 
 from crar_common.training.actor_loop import ActorWorker
+from crar_common.transport.codec import ChunkLayout
 from crar_common.transport.keys import Keys
 from crar_common.transport.replay import RedisReplayWriter
+from crar_common.transport.status import StatusBoard
 from crar_common.transport.weights import RedisWeightStore
 from services.settings import (
     CommonSettings,
@@ -46,21 +48,13 @@ def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
     if s.actor_id is None:  # compose / k8s replicas share one environment: take the next free id
         s.actor_id = int(client.incr(keys.actor_ids)) % 65536
     writer = RedisReplayWriter(client, keys, cfg.hash, s.actor_id, cfg.train.replay_capacity, s.chunk_size,
-                               s.max_pending)
+                               s.max_pending, layout=ChunkLayout.for_config(cfg))
     weights = RedisWeightStore(client, keys, cfg.hash)
-
-    def status_sink(st: dict) -> None:
-        pipe = client.pipeline(transaction=False)
-        pipe.hset(keys.actors, str(s.actor_id), json.dumps(st))
-        pipe.set(keys.actor_alive(s.actor_id), 1, ex=s.heartbeat_ttl_s)
-        pipe.execute()
-
-    def progress() -> dict | None:
-        raw = client.get(keys.learner_status)
-        return json.loads(raw) if raw else None
-
-    worker = ActorWorker(cfg, s.actor_id, writer, weights, status_sink, chunk_size=s.chunk_size,
-                         pull_every=s.pull_every, progress=progress, max_ahead=s.max_ahead)
+    board = StatusBoard(client, keys)
+    actor_id = s.actor_id
+    worker = ActorWorker(cfg, actor_id, writer, weights,
+                         lambda st: board.publish_actor(actor_id, st, s.heartbeat_ttl_s), chunk_size=s.chunk_size,
+                         pull_every=s.pull_every, progress=board.learner_progress, max_ahead=s.max_ahead)
     log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,
              redact_url(s.redis_url))
     return worker, writer

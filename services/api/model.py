@@ -18,18 +18,16 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from crar_common.acting.params import ActingParams, training_rho_max
 from crar_common.run_config import CRARConfig
 from crar_common.training import checkpoint as ckpt
 from crar_common.transport.codec import WeightsBlob
+from crar_common.transport.status import finite_or_none  # noqa: F401 - re-exported for routes
 
 log = logging.getLogger("crar.api.model")
 N_BEAMS = 180  # the API's wire format; a checkpoint for another LiDAR is refused at load
@@ -288,16 +286,3 @@ class ModelHolder:
                 self._swap(model)
                 return True
             return False
-
-
-def finite_or_none(x: Any) -> Any:
-    """JSON-safe copy: non-finite floats (inf held-out errors before evaluation) become None."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): finite_or_none(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [finite_or_none(v) for v in x]
-    if isinstance(x, np.generic):
-        return finite_or_none(x.item())
-    return x

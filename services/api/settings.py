@@ -7,23 +7,18 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from urllib.parse import urlparse
 
 from pydantic import Field, SecretStr, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from crar_common.transport.keys import Keys
+from services.settings import SettingsBase, check_redis_url
 
 
-class APISettings(BaseSettings):
+class APISettings(SettingsBase):
     """Everything the API reads at start. Units: seconds, bytes."""
-
-    model_config = SettingsConfigDict(env_prefix="CRAR_", extra="ignore")
 
     # a checkpoint dir (pinned), a run dir or a checkpoints dir (newest valid one, followed)
     checkpoint: Path = Field(description="CRAR_CHECKPOINT: checkpoint, run or checkpoints directory")
     redis_url: str | None = Field(None, description="CRAR_REDIS_URL; unset: no Redis (files only)")
-    run_id: str = Field("default", description="CRAR_RUN_ID: Redis key namespace")
     api_token: SecretStr | None = Field(None, description="CRAR_API_TOKEN: bearer token for /act and "
                                                           "mutating endpoints; unset: no auth")
     follow_newest: bool = Field(True, description="CRAR_FOLLOW_NEWEST: swap in newer weights as they "
@@ -39,30 +34,15 @@ class APISettings(BaseSettings):
     rho_max: float | None = Field(None, gt=0, description="metres; default: the checkpoint config's "
                                                           "env.rho_max (training hall diagonal, eq. 22)")
     redis_timeout_s: float = Field(0.5, gt=0, le=30, description="per Redis call")
-    # the run's algorithm config, as the learner and actors read it (services/settings.py): used
+    # the run's algorithm config (SettingsBase: variant, seed, scene, utd, config_file) is used
     # only to accept Redis weights before any checkpoint exists
-    variant: str = "crar"
-    seed: int = 0
-    scene: str = "train"
-    utd: float = Field(0.5, gt=0)
-    config_file: Path | None = None
-    log_level: str = "INFO"
 
     @field_validator("redis_url")
     @classmethod
     def _url(cls, v: str | None) -> str | None:
         if v in (None, ""):
             return None
-        u = urlparse(v)
-        if u.scheme not in ("redis", "rediss", "unix") or (u.scheme != "unix" and not u.hostname):
-            raise ValueError(f"CRAR_REDIS_URL must look like redis://host:port/db, got {v!r}")
-        return v
-
-    @field_validator("run_id")
-    @classmethod
-    def _run_id(cls, v: str) -> str:
-        Keys(v)  # raises ValueError with the allowed alphabet
-        return v
+        return check_redis_url(v)
 
     @field_validator("api_token")
     @classmethod
@@ -70,19 +50,6 @@ class APISettings(BaseSettings):
         if v is None or v.get_secret_value().strip() == "":
             return None
         return v
-
-    @field_validator("variant")
-    @classmethod
-    def _variant(cls, v: str) -> str:
-        from services.settings import check_variant
-
-        return check_variant(v)
-
-    def algorithm_config(self):
-        """The CRARConfig, built exactly as the learner builds it (same hash)."""
-        from services.settings import algorithm_config
-
-        return algorithm_config(self.config_file, self.variant, self.seed, self.scene, self.utd)
 
     @property
     def token(self) -> str | None:

@@ -9,10 +9,13 @@ from pathlib import Path
 
 from pydantic import Field
 
-from crar_common.replay.memory import ReplayBuffer
+from crar_common.replay.memory import ReplayBuffer, schema_kwargs
 from crar_common.training.learner_loop import LearnerService
+from crar_common.training.local import heldout_every
+from crar_common.transport.codec import ChunkLayout
 from crar_common.transport.keys import Keys
 from crar_common.transport.replay import RedisReplaySource
+from crar_common.transport.status import StatusBoard
 from crar_common.transport.weights import RedisWeightStore
 from services.settings import (
     CommonSettings,
@@ -44,26 +47,14 @@ def build_learner(s: LearnerSettings) -> LearnerService:
     cfg = s.algorithm_config()
     client = connect_redis(s.redis_url, s.redis_wait_s)
     keys = Keys(s.run_id)
-    heldout = ReplayBuffer(cfg.predictor.heldout_size) if cfg.variant.predictor else None
-    every = max(2, round(1.0 / cfg.predictor.heldout_fraction))
+    schema = schema_kwargs(cfg)
+    heldout = ReplayBuffer(cfg.predictor.heldout_size, **schema) if cfg.variant.predictor else None
     source = RedisReplaySource(client, keys, cfg.train.replay_capacity, cfg.hash, heldout=heldout,
-                               heldout_every=every)
-
-    def status_sink(st: dict) -> None:
-        pipe = client.pipeline(transaction=False)
-        pipe.set(keys.learner_status, json.dumps(st, default=float))
-        pipe.set(keys.learner_offset, st["offset"])
-        pipe.execute()
-
-    def checkpoint_sink(name: str, info: dict) -> None:
-        client.hset(keys.checkpoints, name, json.dumps(info))
-        for old in client.hkeys(keys.checkpoints):
-            old = old.decode()
-            if not (s.checkpoint_dir / old).exists():
-                client.hdel(keys.checkpoints, old)
-
-    svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir, status_sink,
-                         checkpoint_sink, publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
+                               heldout_every=heldout_every(cfg), layout=ChunkLayout.for_config(cfg), schema=schema)
+    board = StatusBoard(client, keys)
+    svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir,
+                         board.publish_learner,
+                         lambda name, info: board.index_checkpoint(name, info, s.checkpoint_dir), publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
                          min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir)
     log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
              cfg.hash, redact_url(s.redis_url), s.checkpoint_dir)

@@ -1,0 +1,166 @@
+"""The API's strictness: bad input, auth, settings, and schemathesis over the OpenAPI schema."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from services.api.settings import build_settings
+from tests.api_support import (
+    AUTH,
+    TOKEN,
+    body,
+)
+from tests.redis_server import free_port
+
+# ---------------------------------------------------------------------------- bad input, auth
+DROP = object()  # a BAD entry that removes the field
+
+
+def _scan(n=180, value=2.0):
+    return [value] * n
+
+
+BAD = [
+    ("short scan", {"scan": _scan(179)}, "at least 180"),
+    ("long scan", {"scan": _scan(181)}, "at most 180"),
+    ("negative range", {"scan": [*_scan(179), -0.5]}, "greater than or equal to 0"),
+    ("unknown field", {"speed": 1}, "Extra inputs are not permitted"),
+    ("scan and scans", {"scans": [_scan()] * 3}, "exactly one of scan"),
+    ("two scans", {"scan": DROP, "scans": [_scan()] * 2}, "at least 3"),
+    ("half a goal", {"goal": {"distance": 3.0}}, "needs both distance"),
+    ("world goal, no pose", {"goal": {"x": 1.0, "y": 2.0}}, "needs the robot's pose"),
+    ("negative distance", {"goal": {"distance": -1.0, "angle": 0.0}}, "greater than or equal to 0"),
+    ("bad robot id", {"robot_id": "a b/../c"}, "should match pattern"),
+    ("velocity as text", {"velocity": {"v": "fast", "omega": 0}}, "valid number"),
+    ("missing velocity", {"velocity": DROP}, "velocity"),
+    ("scan of text", {"scan": ["far"] * 180}, "valid number"),
+]
+
+
+@pytest.mark.parametrize("name,change,msg", BAD, ids=[b[0] for b in BAD])
+def test_bad_input_is_422_and_the_server_keeps_serving(server, name, change, msg):
+    req = {k: v for k, v in {**body("bad"), **change}.items() if v is not DROP}
+    r = server.client.post("/act", json=req, headers=AUTH)
+    assert r.status_code == 422, r.text
+    assert msg in r.text, r.text
+    assert server.client.post("/act", json=body("good"), headers=AUTH).status_code == 200
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e999"])
+def test_non_finite_numbers_are_422(server, token):
+    raw = json.dumps(body("nan")).replace('"angle": 0.4', f'"angle": {token}')
+    r = server.client.post("/act", content=raw, headers={**AUTH, "content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][:3] == ["body", "goal", "angle"], r.text
+    raw = json.dumps(body("nan")).replace("3.5,", f"{token},", 1)
+    assert server.client.post("/act", content=raw, headers=AUTH).status_code == 422
+
+
+def test_malformed_and_oversized_bodies_are_422(server):
+    c = server.client
+    for raw in (b"", b"{", b"[]", b'"text"', b"\xff\xfe"):
+        r = c.post("/act", content=raw, headers=AUTH)
+        assert r.status_code == 422, (raw, r.text)
+    big = json.dumps({"robots": [body(f"r{i}") for i in range(100)]}).encode()  # ~ 100 kB > 64 KiB
+    assert len(big) > 65536
+    r = c.post("/act/batch", content=big, headers=AUTH)
+    assert r.status_code == 422 and "exceeds the limit of 65536 bytes" in r.text
+
+    def chunks():
+        for i in range(0, len(big), 8192):
+            yield big[i:i + 8192]
+
+    r = c.post("/act/batch", content=chunks(), headers=AUTH)  # chunked: no Content-Length
+    assert r.status_code == 422 and "exceeds the limit" in r.text
+    small = json.dumps({"robots": [body("chunked")]}).encode()
+    r = c.post("/act/batch", content=iter([small[:100], small[100:]]), headers=AUTH)
+    assert r.status_code == 200, r.text
+    assert c.post("/act", json=body("after"), headers=AUTH).status_code == 200
+
+
+@pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer wrong-token-0123456789"},
+                                     {"Authorization": TOKEN}, {"Authorization": f"Basic {TOKEN}"}])
+def test_token_required_on_act_and_mutations(server, headers):
+    c = server.client
+    for method, path, kw in (("POST", "/act", {"json": body("auth")}),
+                             ("POST", "/act/batch", {"json": {"robots": [body("auth")]}}),
+                             ("POST", "/checkpoints/ckpt-000002/activate", {}),
+                             ("POST", "/model/follow", {}),
+                             ("GET", "/checkpoints/ckpt-000002/weights", {})):
+        r = c.request(method, path, headers=headers, **kw)
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", (path, r.text)
+    bad_body = c.post("/act", json={"nonsense": 1}, headers=headers)
+    assert bad_body.status_code == 401  # auth before validation: nothing about the schema leaks
+    for path in ("/healthz", "/readyz", "/status", "/checkpoints", "/metrics", "/model"):
+        assert c.get(path, headers=headers).status_code == 200, path
+
+
+def test_python_m_services_api_serves(run_dir):
+    """The real entry point: settings from the environment and flags, uvicorn, one /act."""
+    import os
+    import subprocess
+    import sys
+
+    port = free_port()
+    env = {**os.environ, "CRAR_API_TOKEN": TOKEN, "CRAR_LOG_LEVEL": "WARNING"}
+    proc = subprocess.Popen([sys.executable, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port),
+                             "--checkpoint", str(run_dir)], cwd=Path(__file__).resolve().parents[1], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        r = httpx.post(f"http://127.0.0.1:{port}/act", json=body("cli"), headers=AUTH, timeout=5)
+        assert r.status_code == 200 and r.json()["model_id"] == "ckpt-000002"
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode in (0, -15), out  # uvicorn shuts down, then re-raises SIGTERM
+
+
+def test_settings_fail_fast():
+    with pytest.raises(SystemExit):
+        build_settings(checkpoint="x", redis_url="http://not-redis")
+    assert build_settings(checkpoint="x", api_token="").token is None  # empty: no auth
+    with pytest.raises(SystemExit):
+        build_settings(checkpoint="x", run_id="bad id")
+
+
+def test_fuzz_from_the_openapi_schema_no_5xx(server):
+    """schemathesis over every operation, valid and invalid inputs: never a 5xx."""
+    import schemathesis  # a dev dependency: the fuzz run must not be skipped
+    from hypothesis import HealthCheck, Phase, given, settings
+    from hypothesis.errors import Unsatisfiable
+
+    schema = schemathesis.openapi.from_dict(server.client.get("/openapi.json").json())
+    failures, calls, statuses = [], 0, {}
+    for result in schema.get_all_operations():
+        op = result.ok()
+        for mode in (schemathesis.GenerationMode.POSITIVE, schemathesis.GenerationMode.NEGATIVE):
+            @settings(max_examples=6, deadline=None, database=None, phases=[Phase.generate], derandomize=True,
+                      suppress_health_check=list(HealthCheck))
+            @given(case=op.as_strategy(generation_mode=mode))
+            def run(case):
+                nonlocal calls
+                resp = case.call(base_url=server.url, headers=AUTH, timeout=10)
+                calls += 1
+                statuses[resp.status_code] = statuses.get(resp.status_code, 0) + 1
+                if resp.status_code >= 500:
+                    failures.append((case.method, case.formatted_path, resp.status_code, resp.text[:200]))
+
+            try:
+                run()
+            except Unsatisfiable:  # nothing to make invalid (no parameters, no body)
+                assert mode == schemathesis.GenerationMode.NEGATIVE, op.label
+    assert calls > 50 and not failures, failures
+    assert statuses.get(200) and statuses.get(422), statuses  # valid and invalid inputs both reached
+    assert server.client.get("/healthz").status_code == 200
+

@@ -1,0 +1,83 @@
+"""`crar export --onnx`: the files run in onnxruntime, agree with the engine's kernels to 1e-5 on
+real scans, and the README's robot-side loop (numpy + onnxruntime only) drives like the engine."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ort = pytest.importorskip("onnxruntime")
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = "models/crar-s0"
+TOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("onnx")
+    r = subprocess.run([sys.executable, "-m", "services.cli", "export", "--onnx", str(out), "--checkpoint", MODEL],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert {p.name for p in out.iterdir()} == {"policy.onnx", "risk_predictor.onnx", "constants.json"}
+    return out
+
+
+def real_inputs(n_steps: int = 80):
+    """Observations, scan stacks and features the engine built on a seeded test env 1 episode."""
+    from crar_common.acting import SensorInput
+    from crar_common.agent import CRARAgent
+    from crar_common.env.nav_env import NavEnv
+    from crar_common.training.checkpoint import CheckpointPolicy
+
+    pol = CheckpointPolicy(MODEL)
+    agent = CRARAgent(pol.params)
+    env = NavEnv("test1", pol.env_config)
+    _, info = env.reset(seed=5)
+    rows, sensors = [], []
+    for _ in range(n_steps):
+        x = SensorInput.from_info(info)
+        o = agent.observe(x)
+        rows.append(o)
+        sensors.append(x)
+        _, _, term, trunc, info = env.step(agent.act(o, correct=False).action)
+        if term or trunc:
+            break
+    env.close()
+    return pol.params, rows, sensors
+
+
+def test_onnx_agrees_with_the_engine_kernels_on_real_scans(exported):
+    params, rows, _ = real_inputs()
+    pol = ort.InferenceSession(str(exported / "policy.onnx"))
+    pred = ort.InferenceSession(str(exported / "risk_predictor.onnx"))
+    obs = np.stack([o.obs for o in rows])
+    scans, feats = np.stack([o.scans for o in rows]), np.stack([o.feats for o in rows])
+    np.testing.assert_allclose(pol.run(None, {"obs": obs})[0], params.policy(obs), atol=TOL)
+    got = pred.run(None, {"scans": scans, "feats": feats})[0]
+    np.testing.assert_allclose(got, params.predictor.batch(scans, feats), atol=TOL)
+    assert np.ptp(got, axis=0).max() > 0  # real, varying predictions
+    c = json.loads((exported / "constants.json").read_text())
+    assert c["obs_dim"] == 35 and c["slots"] == {"rho": 30, "phi": 31, "v": 32, "omega": 33, "risk": 34}
+    assert c["rho_max"] == pytest.approx(params.rho_max) and c["trusted"] == list(params.trusted)
+
+
+def test_readme_robot_loop_drives_like_the_engine(exported):
+    from crar_common.navigator import Navigator
+
+    text = (ROOT / "README.md").read_text()
+    code = re.search(r"<!-- onnx-loop -->\s*```python\n(.*?)```", text, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 25  # a short loop, as documented
+    ns: dict = {}
+    exec(code.replace('d = "export"', f'd = {str(exported)!r}'), ns)  # noqa: S102 - our own README
+    _, _, sensors = real_inputs()
+    nav = Navigator.load(MODEL)
+    for x in sensors:
+        want = nav.act(x.scan, x.rho, x.phi, x.v, x.omega)
+        v, omega = ns["step"](x.scan, x.rho, x.phi, x.v, x.omega)
+        assert abs(v - want.v) <= TOL and abs(omega - want.omega) <= TOL
