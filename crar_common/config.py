@@ -66,6 +66,15 @@ class RewardConfig:
     k_r: float = 0.1  # eq. (34) velocity shaping
     r_m: float = -0.05  # eq. (29) per-step penalty
     l_crit: float = 0.6  # m, l_risk of Table I = k_crit * l_max (eq. 7, 32)
+    # chosen: how learning treats the time limit. "terminal": r_overtime of eq. (28) is a
+    # terminal outcome like a collision (no bootstrap through it), so the penalty means
+    # something; "bootstrap": the time limit is a truncation (bootstrap) and r_overtime is left
+    # out of the learned reward, because the state holds no time (docs/DECISIONS.md).
+    overtime: str = "terminal"
+
+    def __post_init__(self) -> None:
+        if self.overtime not in ("terminal", "bootstrap"):
+            raise ValueError("RewardConfig.overtime must be 'terminal' or 'bootstrap'")
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ class TrainConfig:
     replay_capacity: int = 200_000
     warmup_steps: int = 2_000  # uniform random actions before the policy acts
     learning_starts: int = 1_000  # transitions in replay before updates begin
-    utd: float = 0.5  # learner updates per env step (update-to-data ratio)
+    utd: float = 1.0  # learner updates per env step: TD3's convention (docs/DECISIONS.md)
     eval_every: int = 50  # episodes between periodic evaluations
     eval_scene: str = "test1"
     eval_episodes: int = 10

@@ -230,8 +230,23 @@ def test_shipped_scenes_match_the_paper_counts(name):
     movers = sum(o.moving for o in s.obstacles)
     expected = {"train": ((40, 60), 9, 23, 0), "test1": ((20, 30), 5, 5, 5), "test2": ((40, 60), 10, 15, 5),
                 "density0": ((40, 60), 0, 15, 5), "density5": ((40, 60), 5, 15, 5),
-                "density10": ((40, 60), 10, 15, 5)}[name]
+                "density10": ((40, 60), 10, 15, 5), "maze": ((40, 60), 10, 15, 5)}[name]
     assert (s.size, len(s.pedestrians), static, movers) == expected
+
+
+def test_test_env_2_is_not_a_maze():
+    """Issue 12 / PAPER_NOTES: free-standing wall segments, none spanning the hall; the right
+    third (x > 29 m) holds no wall and fewer obstacles than the left and centre; more entities
+    in the northern third (near the target) than in the southern."""
+    s = load_scene("test2")
+    boundary = ("wall_south", "wall_north", "wall_west", "wall_east")
+    inner = [o for o in s.obstacles if o.kind == "wall" and o.name not in boundary]
+    assert len(inner) >= 3 and all(max(o.size) <= 8.0 for o in inner)
+    assert all(o.center[0] < 29 for o in inner)
+    things = [o for o in s.obstacles if o.kind != "wall"]
+    right = sum(o.center[0] > 29 for o in things)
+    assert right < len(things) / 3
+    assert sum(o.center[1] > 40 for o in things) > sum(o.center[1] < 20 for o in things)
 
 
 def test_gymnasium_registration_and_checker():

@@ -81,3 +81,13 @@ def test_readme_robot_loop_drives_like_the_engine(exported):
         want = nav.act(x.scan, x.rho, x.phi, x.v, x.omega)
         v, omega = ns["step"](x.scan, x.rho, x.phi, x.v, x.omega)
         assert abs(v - want.v) <= TOL and abs(omega - want.omega) <= TOL
+
+
+def test_readme_python_api_example_runs():
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("**Python API**"):]
+    code = re.search(r"```python\n(.*?)```", block, re.S).group(1)
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    v, omega, *_ = r.stdout.split()
+    assert 0.0 <= float(v) <= 2.0 and -2.0 <= float(omega) <= 2.0

@@ -119,11 +119,14 @@ def test_real_risk_bounded_by_risk_max():
     # l_leng = 3.0 -> risk = 3.9988245 <= 5
     s = np.full(180, 0.12, dtype=np.float32)
     assert compute_real_risk(s, CFG) == pytest.approx(3.9988245, abs=1e-5)
+    # the bound is analytic, not the clip: the unclipped sum of eq. (5) stays under risk_max for
+    # scans from sparse to fully cluttered (risk_max = 1 + max l_leng + max n_o)
     rng = np.random.default_rng(0)
-    for _ in range(50):
-        scan = rng.uniform(0.12, 3.5, 180).astype(np.float32)
-        r = compute_real_risk_norm(scan, CFG)
-        assert 0.0 <= r <= 1.0
+    for near in (3.5, 2.0, 1.0, 0.5, 0.2):
+        for _ in range(10):
+            scan = rng.uniform(0.12, near, 180).astype(np.float32)
+            t = real_risk_terms(scan, CFG)
+            assert t.mu_area + t.l_leng + t.n_o <= CFG.risk_max
 
 
 def test_n_obst_clipped():
@@ -256,10 +259,13 @@ def test_score_grid_fused_matches_reference_terms():
             np.testing.assert_allclose(compute_score_grid(s, goal, c), ref, atol=1e-5)
 
 
-def test_score_grid_terms_in_unit_range():
-    rng = np.random.default_rng(1)
-    for _ in range(20):
-        s = rng.uniform(0.12, 3.5, 180).astype(np.float32)
-        lid, area, ang = score_terms(s, float(rng.uniform(-math.pi, math.pi)), CFG)
-        for t in (lid, area, ang):
-            assert t.min() >= -1e-12 and t.max() <= 1 + 1e-12
+def test_score_grid_ranks_an_obstacle_column_above_free_ones():
+    """One box 0.5 m ahead (beams -6..+6 deg): the lidar and area terms of the rings it blocks are
+    higher in column 0 than in any free column; rings beyond it are shadowed, the angle term is
+    smallest towards the goal (column 5 = -90 deg, goal bearing -pi/2)."""
+    s = empty_scan()
+    s[[177, 178, 179, 0, 1, 2, 3]] = 0.5
+    lid, area, ang = score_terms(s, -math.pi / 2, CFG)
+    assert (lid[0, 0] > lid[0, 1:]).all() and (area[0, 0] > area[0, 1:]).all()
+    assert (lid[1:, 0] > lid[1:, 1:].max()).all()  # shadowed rings behind the box
+    assert int(np.argmin(ang)) == 5

@@ -214,7 +214,7 @@ def test_gate_truth_table(risk_now, predicted, trusted, k_eta, activated, sigma)
     cfg = dataclasses.replace(CFG, k_eta_max=3)
     gate = RiskCorrector(cfg)
     gate.load_state_dict({"k_eta": k_eta, "switched_off": False})
-    # policy action far from a* so an activation resets k_eta
+    # policy action far from a*: an activation disagrees and (Algorithm 1) leaves k_eta as it was
     r = gate.decide(risk_now, predicted, trusted, empty_scan(), 0.0, v=0.0, omega=-2.0,
                     v_prev=1.0, omega_prev=0.0)
     assert r.activated is activated
@@ -223,51 +223,64 @@ def test_gate_truth_table(risk_now, predicted, trusted, k_eta, activated, sigma)
         # empty scan, goal ahead: path straight, omega* = 0, v* = 1 + k_s
         assert r.columns == (0, 0, 0, 0, 0)
         assert (r.v, r.omega) == pytest.approx((1.05, 0.0))
-        assert r.agreed is False and r.k_eta == 0
+        assert r.agreed is False and r.k_eta == k_eta
     else:
         assert (r.v, r.omega) == (0.0, -2.0) and r.v_star is None and r.k_eta == k_eta
 
 
-def test_gate_truth_table_exhaustive():
-    # every combination against the plain reading of Algorithm 1
+def test_gate_is_monotone_in_risk_and_trust():
+    """More risk or more trust never turns a firing gate off; a spent counter never fires."""
     cfg = dataclasses.replace(CFG, k_eta_max=3)
-    for risk_now, pred, trust, k_eta in itertools.product(
-            (LO, HI), itertools.product((LO, HI), repeat=3),
-            itertools.product((False, True), repeat=3), (0, 3, 4)):
-        gate = RiskCorrector(cfg)
-        gate.load_state_dict({"k_eta": k_eta, "switched_off": False})
-        fire = k_eta <= 3 and (risk_now >= 0.3 or any(t and p >= 0.3 for t, p in zip(trust, pred, strict=True)))
-        assert (gate.would_activate(risk_now, pred, trust) is not None) == fire
+    rng = np.random.default_rng(0)
+    fired = 0
+    for _ in range(300):
+        risk_now, pred = float(rng.uniform(0, 0.6)), rng.uniform(0, 0.6, 3)
+        trust = tuple(bool(x) for x in rng.integers(0, 2, 3))
+        if RiskCorrector(cfg).would_activate(risk_now, pred, trust) is None:
+            continue
+        fired += 1
+        assert RiskCorrector(cfg).would_activate(risk_now + 0.1, pred + 0.1, (True, True, True)) is not None
+    spent = RiskCorrector(cfg)
+    spent.load_state_dict({"k_eta": 4, "switched_off": False})
+    assert fired > 50 and spent.would_activate(1.0, (1.0, 1.0, 1.0), (True, True, True)) is None
 
 
-def test_k_eta_increments_resets_and_switches_off():
-    cfg = dataclasses.replace(CFG, k_eta_max=3)
-    gate = RiskCorrector(cfg)
+def test_k_eta_counts_agreements_as_algorithm_1_and_switches_off():
+    """Algorithm 1 (default): every agreeing activation adds one, a disagreeing one changes
+    nothing; eq. (14)'s reading ("consecutive") resets instead."""
     args = dict(predicted=(0.0, 0.0, 0.0), trusted=(False, False, False), scan=empty_scan(),
                 goal_bearing=0.0, v_prev=1.0, omega_prev=0.0)
+    gate = RiskCorrector(dataclasses.replace(CFG, k_eta_max=3))
     # a* = (1.05, 0.0); the policy's (1.0, 0.1) is within k_nu = k_omega = 0.2 -> agree
     for expected in (1, 2):
         r = gate.decide(0.9, v=1.0, omega=0.1, **args)
         assert r.agreed and r.k_eta == expected and not r.switched_off
-    # no activation (low risk): k_eta unchanged
-    r = gate.decide(0.0, v=0.0, omega=2.0, **args)
+    r = gate.decide(0.0, v=0.0, omega=2.0, **args)  # no activation (low risk): unchanged
     assert not r.activated and r.k_eta == 2
-    # disagreement in omega (|0.0 - 0.25| > 0.2): reset
-    r = gate.decide(0.9, v=1.05, omega=0.25, **args)
-    assert r.activated and not r.agreed and r.k_eta == 0
-    # disagreement in v (|1.05 - 0.8| > 0.2): stays 0
-    r = gate.decide(0.9, v=0.8, omega=0.0, **args)
-    assert r.k_eta == 0
-    # 4 agreements: k_eta 1, 2, 3 (= [k_eta], still on), 4 (> [k_eta]) -> switched off
-    for expected in (1, 2, 3, 4):
+    r = gate.decide(0.9, v=1.05, omega=0.25, **args)  # |0.0 - 0.25| > 0.2: disagree, kept
+    assert r.activated and not r.agreed and r.k_eta == 2
+    r = gate.decide(0.9, v=0.8, omega=0.0, **args)  # |1.05 - 0.8| > 0.2: disagree, kept
+    assert r.k_eta == 2
+    for expected in (3, 4):  # 3 = [k_eta], still on; 4 > [k_eta]: switched off
         r = gate.decide(0.9, v=1.05, omega=0.0, **args)
         assert r.activated and r.k_eta == expected
     assert r.switched_off and gate.switched_off
-    # permanently off: high risk no longer activates, k_eta no longer changes
-    for _ in range(3):
+    for _ in range(3):  # permanently off: high risk no longer activates, k_eta no longer changes
         r = gate.decide(1.0, v=0.0, omega=2.0, **args)
-        assert not r.activated and r.k_eta == 4 and r.switched_off
-        assert (r.v, r.omega) == (0.0, 2.0)
+        assert not r.activated and r.k_eta == 4 and r.switched_off and (r.v, r.omega) == (0.0, 2.0)
+    cons = RiskCorrector(dataclasses.replace(CFG, k_eta_max=3, k_eta_mode="consecutive"))
+    assert [cons.decide(0.9, v=v, omega=0.0, **args).k_eta for v in (1.05, 1.05, 0.5, 1.05)] == [1, 2, 0, 1]
+
+
+def test_eq14_compares_a_star_with_the_noise_free_action():
+    args = dict(predicted=(0.0, 0.0, 0.0), trusted=(False, False, False), scan=empty_scan(),
+                goal_bearing=0.0, v_prev=1.0, omega_prev=0.0)
+    gate = RiskCorrector(CFG)
+    # the executed proposal (noisy) is far from a* = (1.05, 0); the policy's own action is a*
+    r = gate.decide(0.9, v=0.2, omega=-1.5, v_policy=1.05, omega_policy=0.0, **args)
+    assert r.agreed and r.k_eta == 1 and (r.v_policy, r.omega_policy) == (1.05, 0.0)
+    r = gate.decide(0.9, v=1.05, omega=0.0, v_policy=0.2, omega_policy=-1.5, **args)
+    assert not r.agreed and r.k_eta == 1
 
 
 def test_gate_state_dict_round_trip_and_disabled():

@@ -89,7 +89,17 @@ def test_observe_fills_the_risk_slot(mode, expected):
     assert o.feats[4] == pytest.approx(0.5 / 3.5)  # nearest range / l_max
 
 
-def test_correction_fires_on_high_risk_and_k_eta_counts_agreement():
+class ConstKernel:
+    """A policy kernel that proposes the same normalised action for every observation."""
+
+    def __init__(self, a_n):
+        self.a_n = np.asarray(a_n, np.float32)
+
+    def __call__(self, obs):
+        return np.tile(self.a_n, (len(obs), 1))
+
+
+def test_correction_fires_on_high_risk_and_k_eta_counts_the_policys_own_agreement():
     cfg = make_config("crar")
     agent = CRARAgent(policy_for(cfg))
     o = agent.observe(at_rest(wall_scan(0.3)))  # wall 0.3 m ahead: risk' well over k_risk
@@ -98,17 +108,18 @@ def test_correction_fires_on_high_risk_and_k_eta_counts_agreement():
     assert res.corrected and res.gate.sigma == 0  # no horizon trusted yet: the current risk triggered
     # the executed action is a* and is stored normalised: v = (a_n + 1) / 2 * 2
     assert res.action_norm[0] == pytest.approx(res.action[0] - 1.0, abs=1e-6)
-    # feed the policy's action = a* back as the proposal: eq. (14) counts it as agreement
-    k0 = agent.corrector.k_eta
-    a_star = res.action
-    o2 = agent.observe(at_rest(wall_scan(0.3)))
-    res2 = agent.act(o2, a_n=np.array([a_star[0] - 1.0, a_star[1] / 2.0], np.float32))
-    assert res2.gate.agreed == (abs(res2.gate.omega_star - a_star[1]) <= cfg.risk.k_omega
-                                and abs(res2.gate.v_star - a_star[0]) <= cfg.risk.k_nu)
-    assert agent.corrector.k_eta == (k0 + 1 if res2.gate.agreed else 0)
+    a_star_n = np.array([res.action[0] - 1.0, res.action[1] / 2.0], np.float32)
+    # a policy that has learned a*: agreement even with heavy exploration noise on the proposal
+    learned = CRARAgent(dataclasses.replace(agent.params, policy=ConstKernel(a_star_n)))
+    r = learned.act(learned.observe(at_rest(wall_scan(0.3))), explore_std=0.8, rng=np.random.default_rng(0))
+    assert r.corrected and r.gate.agreed and learned.corrector.k_eta == 1
+    assert abs(r.policy_action[1] - r.gate.omega_star) > cfg.risk.k_omega  # the noisy proposal was off
+    # a policy far from a*: no agreement even when the proposal (warm-up) happens to equal a*
+    naive = CRARAgent(dataclasses.replace(agent.params, policy=ConstKernel([1.0, 1.0])))
+    r = naive.act(naive.observe(at_rest(wall_scan(0.3))), a_n=a_star_n)
+    assert r.corrected and not r.gate.agreed and naive.corrector.k_eta == 0
     # a free scan does not trigger
-    o3 = agent.observe(at_rest(np.full(180, 3.5, np.float32)))
-    assert not agent.act(o3).corrected
+    assert not agent.act(agent.observe(at_rest(np.full(180, 3.5, np.float32)))).corrected
 
 
 def test_baseline_variants_never_correct_or_penalise():
@@ -221,3 +232,16 @@ def test_two_trainers_never_share_a_run_dir(tmp_path):
     LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False).close()
     with DirLock(tmp_path / "repro", "crar reproduce"), pytest.raises(DirLockedError, match="crar reproduce"):
         DirLock(tmp_path / "repro", "crar reproduce").acquire()
+
+
+@pytest.mark.parametrize("overtime", ["terminal", "bootstrap"])
+def test_a_timeout_is_learned_as_the_config_says(overtime):
+    """The time-limit step: "terminal" keeps r_overtime and stops the bootstrap; "bootstrap" keeps
+    the bootstrap and takes r_overtime out; other steps are untouched."""
+    from crar_common.training.actor_loop import timeout_for_learning
+
+    info = {"reward_terms": {"overtime": -50.0, "progress": 0.3}}
+    r, term = timeout_for_learning(-49.7, False, True, info, overtime)
+    assert (r, term) == ((-49.7, True) if overtime == "terminal" else (pytest.approx(0.3), False))
+    assert timeout_for_learning(-100.0, True, False, {"reward_terms": {}}, overtime) == (-100.0, True)
+    assert timeout_for_learning(0.5, False, False, info, overtime) == (0.5, False)

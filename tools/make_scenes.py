@@ -145,7 +145,10 @@ def test1_scene() -> dict:
     }
 
 
-def test2_scene(n_peds: int = 10, name: str = "test2") -> dict:
+def maze_scene(n_peds: int = 10, name: str = "maze") -> dict:
+    """The first reading of test env 2 (until issue 12): two full-width walls with offset 5 m
+    doorways. Our ORCA timed out on 86-93 % of its episodes, the paper's on 6 %, so it is not
+    the paper's test env 2; kept as an extra, harder scene outside the paper's tables."""
     rng = np.random.default_rng(3003)
     sx, sy = 40.0, 60.0
     # impassable interior walls with gaps: at y = 20 (gap x in [14, 19]) and y = 40 (gap x in [24, 29])
@@ -170,8 +173,57 @@ def test2_scene(n_peds: int = 10, name: str = "test2") -> dict:
         m["name"] = f"mover{k}"
     return {
         "name": name, "size": [sx, sy], "time_limit_s": 150.0,
-        "description": f"Test env 2 layout (Sec. V-A-2): 40x60 m, {n_peds} pedestrians, 20 obstacles of which 5 "
-                       "move suddenly, impassable walls with gaps, entities denser near the target, speeds [0, 2] m/s.",
+        "description": f"Maze (an extra scene, not the paper's): 40x60 m, {n_peds} pedestrians, 20 obstacles of "
+                       "which 5 move suddenly, two full-width walls with offset doorways, speeds [0, 2] m/s.",
+        "obstacles": boundary(sx, sy) + walls + obstacles + movers,
+        "pedestrians": [{"route": r, "radius": 0.3} for r in routes[:n_peds]],
+        "speed_range": [0.0, 2.0],
+        "start_region": {"x": [3, 37], "y": [2, 6]}, "goal_region": {"x": [3, 37], "y": [54, 57.5]},
+        "min_start_goal": 45.0,
+        "extra": {"counted_obstacles": "walls are structure; the 20 obstacles are 15 static + 5 movers"},
+    }
+
+
+def test2_scene(n_peds: int = 10, name: str = "test2") -> dict:
+    """Test env 2 (Sec. V-A-2, Fig. 5 c/f, Fig. 7), read from the paper's text: 40x60 m, 10
+    pedestrians, 20 obstacles of which 5 move suddenly, impassable walls, dense obstacles, more
+    entities near the target; the robot crosses the hall from south to north. Fig. 7: a
+    "shortest central path" exists (ORCA takes it) and the right side is "less obstructed"
+    (CRAR goes there). So: free-standing wall segments (impassable, unlike the shelves) among
+    the obstacles, not room dividers; obstacles concentrated on the left and in the centre, the
+    right third sparse; 4 / 4 / 7 static obstacles from south to north."""
+    rng = np.random.default_rng(4004)
+    sx, sy = 40.0, 60.0
+    t = 0.3
+    # free-standing segments on the left and in the centre, along the direction of travel (a
+    # segment across it would be a dead end for every greedy planner); the right third has none
+    walls = [
+        {"kind": "wall", "name": "wall_s1", "center": [8.0, 17.0], "size": [t, 7.0], "height": 2.0},
+        {"kind": "wall", "name": "wall_c1", "center": [14.5, 30.0], "size": [t, 6.0], "height": 2.0},
+        {"kind": "wall", "name": "wall_c2", "center": [22.0, 37.0], "size": [t, 5.0], "height": 2.0},
+        {"kind": "wall", "name": "wall_n1", "center": [9.0, 45.0], "size": [t, 6.0], "height": 2.0},
+    ]
+    routes = [[[3, 10], [37, 10]], [[3, 22], [37, 24]], [[20, 3], [20, 35]], [[3, 34], [37, 32]],
+              [[3, 42], [37, 42]], [[3, 48], [37, 50]], [[26, 40], [26, 57]], [[3, 53], [37, 53]],
+              [[10, 40], [30, 57]], [[30, 40], [12, 57]]]
+    keep = [dict(w) for w in walls]
+    for w in keep:  # placement treats a wall as a disc over its length
+        w["kind"] = "box"
+    dense = (4, 29)  # left and centre (x); the right side, x > 29, stays less obstructed
+    obstacles = place(rng, [crate, barrel, pallet], 4, (*dense, 5, 20), routes, keep, route_gap=1.0)
+    obstacles += place(rng, [crate, barrel, pallet], 4, (*dense, 21, 39), routes, keep + obstacles, route_gap=1.0)
+    obstacles += place(rng, [crate, barrel, pallet, worker], 7, (4, 33, 40, 53), routes, keep + obstacles,
+                       min_gap=1.4, route_gap=0.9)
+    movers = make_movers(rng, 2, (*dense, 22, 38), keep + obstacles, sx, sy)
+    movers += make_movers(rng, 3, (6, 33, 41, 53), keep + obstacles + movers, sx, sy)
+    for k, m in enumerate(movers):
+        m["name"] = f"mover{k}"
+    return {
+        "name": name, "size": [sx, sy], "time_limit_s": 150.0,
+        "description": f"Test env 2 (Sec. V-A-2, Fig. 7): 40x60 m, {n_peds} pedestrians, 20 obstacles of which 5 "
+                       "move suddenly, free-standing impassable wall segments on the left and in the centre, "
+                       "a central route and a less obstructed right side, entities denser near the target, "
+                       "speeds [0, 2] m/s.",
         "obstacles": boundary(sx, sy) + walls + obstacles + movers,
         "pedestrians": [{"route": r, "radius": 0.3} for r in routes[:n_peds]],
         "speed_range": [0.0, 2.0],
@@ -185,6 +237,7 @@ def main() -> None:
     write(train_scene())
     write(test1_scene())
     write(test2_scene())
+    write(maze_scene())
     for n in (0, 5, 10):
         write(test2_scene(n, f"density{n}"))
     print("wrote", sorted(p.name for p in OUT.glob("*.json")))

@@ -93,7 +93,7 @@ class Observation:
 class ActResult:
     action: np.ndarray  # float32[2] (v m/s, omega rad/s) to execute
     action_norm: np.ndarray  # float32[2] the executed action in the networks' [-1, 1] space (replay)
-    policy_action: np.ndarray  # float32[2] what the policy proposed, exploration included (m/s, rad/s)
+    policy_action: np.ndarray  # float32[2] what was proposed, exploration included (m/s, rad/s)
     corrected: bool
     gate: GateResult | None
     risk_penalty: float  # eq. (28) risk term for this step (0 when the variant has none)
@@ -145,26 +145,33 @@ def decide_batch(params: ActingParams, states: Sequence[RobotState], observation
     """
     n = len(observations)
     given = list(a_n) if a_n is not None else [None] * n
-    need = [i for i in range(n) if given[i] is None]
-    pol = params.policy(np.stack([observations[i].obs for i in need])) if need else None
+    flags = [bool(correct)] * n if isinstance(correct, bool | np.bool_) else [bool(c) for c in correct]
+    gated = [flags[i] and states[i].correction and not states[i].switched_off for i in range(n)]
+    # the noise-free policy action of every robot that proposes with it or may be corrected
+    # (eq. 14 compares a* with it, also during warm-up)
+    run = [i for i in range(n) if given[i] is None or gated[i]]
+    pol = params.policy(np.stack([observations[i].obs for i in run])) if run else None
+    clean = {i: pol[k] for k, i in enumerate(run)}
     proposed: list[np.ndarray] = list(given)
-    for k, i in enumerate(need):
-        a = pol[k]
+    for i in range(n):
+        if given[i] is not None:
+            continue
+        a = clean[i]
         if explore_std > 0.0:
             if rng is None:
                 raise ValueError("exploration needs an explicit rng (np.random.Generator)")
             a = np.clip(a + rng.normal(0.0, explore_std, a.shape), -1.0, 1.0).astype(np.float32)
         proposed[i] = a
-    flags = [bool(correct)] * n if isinstance(correct, bool | np.bool_) else [bool(c) for c in correct]
     out, new = [], []
     for i in range(n):
-        res, st = _decide_one(params, states[i], observations[i], proposed[i], flags[i])
+        res, st = _decide_one(params, states[i], observations[i], proposed[i], clean.get(i), flags[i])
         out.append(res)
         new.append(st)
     return out, new
 
 
-def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.ndarray, correct: bool) -> tuple[ActResult, RobotState]:
+def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.ndarray,
+                a_clean: np.ndarray | None, correct: bool) -> tuple[ActResult, RobotState]:
     cfg, r = params.cfg, params.cfg.env.robot
     v = float((a_n[0] + 1.0) * 0.5 * r.v_max)
     omega = float(a_n[1] * r.omega_max)
@@ -173,8 +180,10 @@ def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.nd
     counters = {}
     corrector = st.corrector(params)
     if correct and corrector.active():
+        ref = a_n if a_clean is None else a_clean
         gate = corrector.decide(o.risk_now, o.predicted, trusted, o.scan, o.goal_bearing, v, omega,
-                                st.v_prev, st.omega_prev)
+                                st.v_prev, st.omega_prev, v_policy=float((ref[0] + 1.0) * 0.5 * r.v_max),
+                                omega_policy=float(ref[1] * r.omega_max))
         counters = {"k_eta": corrector.k_eta, "switched_off": corrector.switched_off,
                     "n_activations": corrector.n_activations}
     corrected = gate is not None and gate.activated

@@ -18,7 +18,7 @@ import numpy as np
 
 from crar_common.env import geometry
 
-SCENE_NAMES = ("train", "test1", "test2", "density0", "density5", "density10")
+SCENE_NAMES = ("train", "test1", "test2", "density0", "density5", "density10", "maze")
 
 
 @dataclass(frozen=True)

@@ -97,9 +97,12 @@ class RiskConfig:
     k_omega: float = 0.2
     # chosen: eq. (14) k_nu, 10 % of v_max.
     k_nu: float = 0.2
-    # chosen: eq. (13) [k_eta]: 50 consecutive agreeing activations before the correction is
-    # switched off for good. Tune so the switch-off lands near episode 100 (Sec. V).
+    # chosen: eq. (13) [k_eta]: agreeing activations before the correction is switched off for
+    # good. Tuned so the switch-off lands near episode 100 (Sec. V-B-1; docs/DECISIONS.md).
     k_eta_max: int = 50
+    # Algorithm 1 counts k_eta up on every agreeing activation and has no reset branch
+    # ("cumulative", the default); eq. (14)'s "k_eta = 0 otherwise" is kept as "consecutive".
+    k_eta_mode: str = "cumulative"
     # chosen: [k_risk] on risk' in [0, 1] (Algorithm 1). With risk_max = 5, risk' crosses 0.3
     # at min(l) ~ 0.40 m for a wall ahead (0.2 m clearance, one step at v_max), ~0.35 m for a
     # lone pedestrian, ~0.5 m in a corridor; without anything under l_crit risk' <= 0.4 and in
@@ -111,6 +114,8 @@ class RiskConfig:
             raise ValueError("n_beams / part must be an odd integer (sector centred on a beam)")
         if not 0 <= self.max_jump < self.part:
             raise ValueError("max_jump must be in [0, part)")
+        if self.k_eta_mode not in ("cumulative", "consecutive"):
+            raise ValueError("k_eta_mode must be 'cumulative' (Algorithm 1) or 'consecutive' (eq. 14)")
         if not 0.0 < self.k_crit <= 1.0:
             raise ValueError("k_crit must be in (0, 1]")
         if not self.l_min <= self.l_leng_floor < self.l_crit:

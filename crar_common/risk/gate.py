@@ -12,9 +12,12 @@ The reported sigma is the cause: the most distant trusted horizon whose predicti
 over k_risk, else 0 (only the current real risk is); None when not activated.
 
 eq. (14) is evaluated only on activation (it sits inside the activation in Algorithm 1):
-k_eta + 1 when |omega* - omega| <= k_omega and |v* - v| <= k_nu for the POLICY's own action
-(v, omega), else k_eta = 0. Once k_eta > [k_eta] the correction is switched off for good
-(eq. 13: pi = pi*), so k_eta can no longer reset.
+k_eta + 1 when |omega* - omega| <= k_omega and |v* - v| <= k_nu for the POLICY's own,
+noise-free action (v, omega): the test is whether the policy has learned a*, and exploration
+noise would fail it by chance. Otherwise k_eta stays (Algorithm 1 has no reset branch:
+``k_eta_mode = "cumulative"``, the default) or resets to 0 (eq. 14's "otherwise":
+``"consecutive"``). Once k_eta > [k_eta] the correction is switched off for good (eq. 13:
+pi = pi*).
 
 All risks here are normalised (risk' = risk / risk_max in [0, 1], eq. 25); trusted[s] means
 the predictor's error at horizon t+s+1 is at or under its threshold (PAPER_NOTES item 3).
@@ -53,6 +56,8 @@ class GateResult:
     k_eta: int  # counter after this step
     switched_off: bool  # eq. (13): correction permanently off (k_eta > [k_eta])
     score: np.ndarray | None = None  # float32[layer, part] grid used (for display)
+    v_policy: float | None = None  # m/s, the noise-free policy action eq. (14) compared with a*
+    omega_policy: float | None = None  # rad/s
 
 
 def _trigger_sigma(risk_now: float, predicted: Sequence[float], trusted: Sequence[bool],
@@ -93,15 +98,18 @@ class RiskCorrector:
 
     def decide(self, risk_now: float, predicted: Sequence[float], trusted: Sequence[bool],
                scan: np.ndarray, goal_bearing: float, v: float, omega: float,
-               v_prev: float, omega_prev: float) -> GateResult:
+               v_prev: float, omega_prev: float, v_policy: float | None = None,
+               omega_policy: float | None = None) -> GateResult:
         """One step of Algorithm 1.
 
         risk_now: normalised real risk at t, [0, 1].
         predicted: float[3], normalised predicted risk at t+1, t+2, t+3.
         trusted: bool[3], horizon sigma = 1..3 has error <= its threshold.
         scan: float[N_l] metres at t; goal_bearing: rad, CCW positive, relative to heading.
-        v, omega: the policy's action a_t (m/s, rad/s).
+        v, omega: the action proposed at t (m/s, rad/s), executed when the gate stays idle.
         v_prev, omega_prev: the action executed at t-1 (eq. 16-17).
+        v_policy, omega_policy: the policy's noise-free action, the one eq. (14) compares with
+        a* (default: v, omega).
         """
         cfg = self.cfg
         sigma = self.would_activate(risk_now, predicted, trusted)
@@ -112,15 +120,21 @@ class RiskCorrector:
         score = compute_score_grid(scan, goal_bearing, cfg)  # eq. (8)-(10)
         cols, _ = min_score_path(score, cfg.max_jump, cfg.j_r, cfg.tie_tol)  # eq. (11)-(12)
         v_star, omega_star = corrected_action(cols, v_prev, omega_prev, cfg)  # eq. (15)-(19)
-        agreed = abs(omega_star - omega) <= cfg.k_omega and abs(v_star - v) <= cfg.k_nu
-        self.k_eta = self.k_eta + 1 if agreed else 0  # eq. (14)
+        v_ref = v if v_policy is None else v_policy
+        omega_ref = omega if omega_policy is None else omega_policy
+        agreed = abs(omega_star - omega_ref) <= cfg.k_omega and abs(v_star - v_ref) <= cfg.k_nu  # eq. (14)
+        if agreed:
+            self.k_eta += 1  # Algorithm 1
+        elif cfg.k_eta_mode == "consecutive":
+            self.k_eta = 0  # eq. (14)'s "otherwise"
         if self.k_eta > cfg.k_eta_max:  # eq. (13): pi = pi* from now on
             self.switched_off = True
         self.n_activations += 1
         return GateResult(activated=True, sigma=sigma, v=v_star, omega=omega_star,
                           v_star=v_star, omega_star=omega_star,
                           columns=tuple(int(c) for c in cols), agreed=agreed,
-                          k_eta=self.k_eta, switched_off=self.switched_off, score=score)
+                          k_eta=self.k_eta, switched_off=self.switched_off, score=score,
+                          v_policy=float(v_ref), omega_policy=float(omega_ref))
 
     def switch_off(self) -> None:
         """Force pi = pi* (e.g. for evaluation); permanent like eq. (13)."""

@@ -43,6 +43,18 @@ def train_episode_seed(seed: int, actor_id: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, _SEED_SALT, actor_id, episode]).generate_state(1)[0])
 
 
+def timeout_for_learning(reward: float, terminated: bool, truncated: bool, info: dict,
+                         overtime: str) -> tuple[float, bool]:
+    """(reward, terminated) as the learner sees a step. A time-limit step carries r_overtime
+    (eq. 28): "terminal" stores it as a terminal outcome (no bootstrap); "bootstrap" keeps the
+    truncation (bootstrap) and leaves r_overtime out, since the state holds no time."""
+    if not truncated or terminated:
+        return reward, terminated
+    if overtime == "terminal":
+        return reward, True
+    return reward - float(info.get("reward_terms", {}).get("overtime", 0.0)), False
+
+
 @dataclass
 class ActorStats:
     env_steps: int = 0
@@ -215,7 +227,8 @@ class ActorWorker:
         obs, info = self.env.reset(seed=train_episode_seed(self.cfg.train.seed, self.actor_id, self.stats.episodes))
         self.state = self.state.new_episode()
         (self._o,), (self.state,) = observe_batch(self.params, [self.state], [SensorInput.from_info(info)])
-        self._episode_acc = {"return": 0.0, "steps": 0, "corrected": 0, "gap_v": [], "gap_w": []}
+        self._episode_acc = {"return": 0.0, "steps": 0, "corrected": 0, "gap_v": [], "gap_w": [], "agreed": [],
+                             "min_range": []}
 
     def step(self, stop: Event | None = None) -> dict | None:
         """One control step: act (uniform actions during warm-up, else policy + noise, then the
@@ -232,15 +245,19 @@ class ActorWorker:
         _, reward, term, trunc, info = self.env.step(res.action)
         reward += res.risk_penalty  # eq. (28)'s risk term comes from the acting core
         (no,), (self.state,) = observe_batch(self.params, states, [SensorInput.from_info(info)])
-        self._send(self.adder.add(self._o, res, reward, no, term, trunc))
-        self._o = no
+        learn_reward, learn_term = timeout_for_learning(reward, term, trunc, info, self.cfg.env.reward.overtime)
+        self._send(self.adder.add(self._o, res, learn_reward, no, learn_term, trunc))
+        o, self._o = self._o, no
         acc, s = self._episode_acc, self.stats
         acc["return"] += reward
         acc["steps"] += 1
-        if res.corrected:  # |v* - v|, |omega* - omega| when the correction fired (eq. 14's test)
+        if res.corrected:  # eq. (14)'s test on every activation: |v* - v|, |omega* - omega|, agreed
+            g = res.gate
             acc["corrected"] += 1
-            acc["gap_v"].append(abs(res.gate.v_star - float(res.policy_action[0])))
-            acc["gap_w"].append(abs(res.gate.omega_star - float(res.policy_action[1])))
+            acc["gap_v"].append(round(abs(g.v_star - g.v_policy), 4))
+            acc["gap_w"].append(round(abs(g.omega_star - g.omega_policy), 4))
+            acc["agreed"].append(int(g.agreed))
+            acc["min_range"].append(round(float(o.scan.min()), 3))
         s.env_steps += 1
         self._drain(stop)
         self._heartbeat()
@@ -254,6 +271,9 @@ class ActorWorker:
                 "corrected_steps": acc["corrected"], "k_eta": self.k_eta, "correction_on": self.correction_on(),
                 "correction_gap_v": float(np.mean(acc["gap_v"])) if acc["gap_v"] else None,
                 "correction_gap_omega": float(np.mean(acc["gap_w"])) if acc["gap_w"] else None,
+                # one entry per activation, in order (for calibrating eq. 14 from metrics.jsonl)
+                "activations": {"agreed": acc["agreed"], "gap_v": acc["gap_v"], "gap_omega": acc["gap_w"],
+                                "min_range": acc["min_range"]},
                 "env_steps": s.env_steps}
 
     def end_episode(self) -> None:
