@@ -55,10 +55,12 @@ class Shielded:
 
 
 def risk_overrides(pairs: list[str]) -> dict:
+    risk = make_config("crar").risk
     out = {}
     for p in pairs:
         k, v = p.split("=", 1)
-        out[k] = type(getattr(make_config("crar").risk, k))(v) if k != "k_eta_mode" else v
+        cur = getattr(risk, k)  # AttributeError names an unknown key
+        out[k] = v.lower() in ("1", "true", "yes") if isinstance(cur, bool) else type(cur)(v)
     return out
 
 

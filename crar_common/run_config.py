@@ -85,7 +85,7 @@ class CRARConfig:
         agrees (within float rounding) is left as stored, so existing configs keep their hash."""
         r = self.env.robot
         risk = _agree(self.risk, n_beams=r.n_beams, l_min=r.l_min, l_max=r.l_max, v_max=r.v_max,
-                      omega_max=r.omega_max)
+                      omega_max=r.omega_max, dt=r.dt, body_radius=r.radius)
         reward = _agree(self.env.reward, l_crit=risk.l_crit)  # eq. (7), (32): one l_crit = k_crit * l_max
         object.__setattr__(self, "risk", risk)
         object.__setattr__(self, "env", _agree(self.env, reward=reward))

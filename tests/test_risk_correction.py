@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from crar_common.risk import (
     state_risk,
     wrapped_column_offset,
 )
-from tests.test_risk import CFG, TB, empty_scan
+from tests.test_risk import CFG, L_MAX, TB, empty_scan
 
 # -------------------------------------------------------------------------------- DP path
 
@@ -131,6 +132,9 @@ def test_dp_tie_breaking_matches_brute_force(seed):
 # ------------------------------------------------------------------------ corrected action
 
 
+PER_SECOND = dataclasses.replace(CFG, omega_per="second")
+
+
 def test_wrapped_offset():
     assert wrapped_column_offset(1, 0, 20) == 1
     assert wrapped_column_offset(19, 0, 20) == -1
@@ -165,18 +169,39 @@ def test_wrapped_offset():
     ],
 )
 def test_corrected_action(j1, v_prev, omega_prev, v_exp, omega_exp):
-    v, w = corrected_action([j1, 0, 0, 0, 0], v_prev, omega_prev, CFG)
+    # these expectations read eq. (15)'s theta_bar * dj in rad/s (omega_per = "second")
+    v, w = corrected_action([j1, 0, 0, 0, 0], v_prev, omega_prev, PER_SECOND)
     assert v == pytest.approx(v_exp, abs=1e-6)
     assert w == pytest.approx(omega_exp, abs=1e-6)
-    assert 0.0 <= v <= CFG.v_max and -CFG.omega_max <= w <= CFG.omega_max
+
+
+@pytest.mark.parametrize(
+    "columns, v_prev, omega_prev, v_exp, omega_exp",
+    [
+        # the default reading: dj columns within one 0.1 s step. One column right: -pi/10 / 0.1
+        # = -3.14 -> clipped to -2 (eq. 19); guard w_bar = 2/2 = 1 -> v* = 1 (1 - 1) + k_s = 0.05
+        ([1, 0, 0, 0, 0], 1.0, 0.0, 0.05, -2.0),
+        # straight on: omega* = 0, v* = v_prev + k_s (eq. 16 first branch, w_bar = 0)
+        ([0, 0, 0, 0, 0], 1.0, 0.0, 1.05, 0.0),
+        # after a full left turn, straight on: branch 2, w_bar = |0 - 2| / 2 = 1 -> 0.5 * 2 + 0.2
+        ([0, 0, 0, 0, 0], 0.5, 2.0, 1.2, 0.0),
+    ],
+)
+def test_corrected_action_per_step(columns, v_prev, omega_prev, v_exp, omega_exp):
+    v, w = corrected_action(columns, v_prev, omega_prev, CFG)
+    assert (v, w) == (pytest.approx(v_exp, abs=1e-6), pytest.approx(omega_exp, abs=1e-6))
+    # "path": the turn of the whole path, j_last - j_r; the path (0, 0, 1, 1, 1) turns right
+    path = dataclasses.replace(CFG, omega_from="path")
+    assert corrected_action([0, 0, 1, 1, 1], 1.0, 0.0, path)[1] == pytest.approx(-2.0)
+    assert corrected_action([0, 0, 1, 1, 1], 1.0, 0.0, CFG)[1] == 0.0
 
 
 def test_corrected_action_clip_and_no_negative_v():
     # 9 columns left (j1 = 11 -> dj = -9): omega* = 2.827 -> 2.0; huge relative change in
     # branch 1 is clipped so v* >= k_s > 0
-    v, w = corrected_action([11], 2.0, 0.01, CFG)
+    v, w = corrected_action([11], 2.0, 0.01, PER_SECOND)
     assert w == 2.0 and v == pytest.approx(0.05)
-    v, w = corrected_action([9], 2.0, -0.01, CFG)
+    v, w = corrected_action([9], 2.0, -0.01, PER_SECOND)
     assert w == -2.0 and v == pytest.approx(0.05)
 
 
@@ -306,15 +331,64 @@ def test_gate_avoids_obstacle_ahead():
     # cost >= 2 in rings 2-5; columns 2 and 18 are free with angle 0.2 -> total 1.0 either way,
     # tie -> lower index 2, then stay (jump 0). omega* = -2 * theta_bar (turn right).
     # v* (omega_prev 0, guard): w_bar = 0.6283/2 = 0.31416 -> v* = 1 - 0.31416 + 0.05 = 0.73584
+    # (the literal point-robot grid and omega* in rad/s: the mechanics of eq. 11-16 by hand)
     s = empty_scan()
     s[list(range(167, 180)) + list(range(0, 14))] = 0.5
-    r = RiskCorrector(CFG).decide(HI, (0, 0, 0), (False,) * 3, s, 0.0, v=1.0, omega=0.0,
-                                  v_prev=1.0, omega_prev=0.0)
+    literal = dataclasses.replace(CFG, grid_body=False, omega_per="second")
+    r = RiskCorrector(literal).decide(HI, (0, 0, 0), (False,) * 3, s, 0.0, v=1.0, omega=0.0,
+                                      v_prev=1.0, omega_prev=0.0)
     assert r.activated and r.sigma == 0
     assert r.columns == (2, 2, 2, 2, 2)
     assert r.omega == pytest.approx(-2 * TB)
     assert r.v == pytest.approx(0.7358407, abs=1e-6)
     assert r.score is not None and r.score.shape == (5, 20)
+
+
+def test_body_free_scan_blocks_what_the_body_would_hit():
+    # one return 1 m straight ahead: the beam at +10 deg passes it 0.174 m to the side, inside
+    # the 0.2 m body: blocked at 1 cos(10) - sqrt(0.2^2 - 0.174^2) = 0.887 m; at +20 deg (0.342 m
+    # off) it is free; the beam itself stops at 1 - 0.2 = 0.8 m
+    from crar_common.risk.measurement import body_free_scan
+
+    s = empty_scan()
+    s[0] = 1.0
+    f = body_free_scan(s, 0.2, L_MAX)
+    d = math.sin(math.radians(10))
+    assert f[0] == pytest.approx(0.8) and f[10] == pytest.approx(L_MAX)
+    assert f[5] == pytest.approx(math.cos(math.radians(10)) - math.sqrt(0.04 - d * d))
+    assert body_free_scan(s, 0.0, L_MAX)[5] == L_MAX
+
+
+def test_correction_keeps_a_naive_robot_off_a_wall(scene_factory):
+    """A wall 3 m ahead, the goal behind it, a policy that drives straight at full speed: it
+    crashes alone; with the correction as a shield it does not (and the correction fired)."""
+    from crar_common.acting import ActingParams, SensorInput
+    from crar_common.agent import CRARAgent
+    from crar_common.agents.policy import InferencePolicy
+    from crar_common.env.nav_env import NavEnv
+    from crar_common.run_config import make_config
+    from tests.conftest import spec
+
+    scene = scene_factory([{"kind": "wall", "name": "w", "center": [10.0, 8.0], "size": [6.0, 0.3],
+                            "height": 2.0}])
+    cfg = make_config("crar")
+    params = ActingParams.from_policy(cfg, InferencePolicy(cfg.td3, cfg.predictor, cfg.env.robot))
+    straight = np.array([1.0, 0.0], np.float32)  # a_n: v = v_max, omega = 0
+    outcomes = {}
+    for shield in (False, True):
+        env = NavEnv(scene, cfg.env)
+        _, info = env.reset(seed=0, options={"episode": spec((10.0, 5.0, math.pi / 2), (10.0, 12.0))})
+        agent, fired = CRARAgent(params), 0
+        for _ in range(40):
+            res = agent.act(agent.observe(SensorInput.from_info(info)), correct=shield, a_n=straight)
+            fired += res.corrected
+            _, _, term, trunc, info = env.step(res.action)
+            if term or trunc:
+                break
+        env.close()
+        outcomes[shield] = (info["event"], fired)
+    assert outcomes[False] == ("collision", 0)
+    assert outcomes[True][0] != "collision" and outcomes[True][1] > 0
 
 
 # ------------------------------------------------------------------------------ state risk

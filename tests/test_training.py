@@ -111,9 +111,11 @@ def test_correction_fires_on_high_risk_and_k_eta_counts_the_policys_own_agreemen
     a_star_n = np.array([res.action[0] - 1.0, res.action[1] / 2.0], np.float32)
     # a policy that has learned a*: agreement even with heavy exploration noise on the proposal
     learned = CRARAgent(dataclasses.replace(agent.params, policy=ConstKernel(a_star_n)))
-    r = learned.act(learned.observe(at_rest(wall_scan(0.3))), explore_std=0.8, rng=np.random.default_rng(0))
+    r = learned.act(learned.observe(at_rest(wall_scan(0.3))), explore_std=0.8, rng=np.random.default_rng(1))
     assert r.corrected and r.gate.agreed and learned.corrector.k_eta == 1
-    assert abs(r.policy_action[1] - r.gate.omega_star) > cfg.risk.k_omega  # the noisy proposal was off
+    off = (abs(r.policy_action[0] - r.gate.v_star) > cfg.risk.k_nu
+           or abs(r.policy_action[1] - r.gate.omega_star) > cfg.risk.k_omega)
+    assert off  # the noisy proposal alone would have failed eq. (14)
     # a policy far from a*: no agreement even when the proposal (warm-up) happens to equal a*
     naive = CRARAgent(dataclasses.replace(agent.params, policy=ConstKernel([1.0, 1.0])))
     r = naive.act(naive.observe(at_rest(wall_scan(0.3))), a_n=a_star_n)

@@ -23,6 +23,8 @@ class RiskConfig:
     l_max: float = RobotConfig.l_max  # m, Table I
     v_max: float = RobotConfig.v_max  # m/s, Table I / eq. (18)
     omega_max: float = RobotConfig.omega_max  # rad/s, Table I / eq. (19)
+    dt: float = RobotConfig.dt  # s, the control step (derived from env.robot by CRARConfig)
+    body_radius: float = RobotConfig.radius  # m, the robot's disc (derived from env.robot)
 
     # ---- real risk, eq. (5)-(7) ----
     # eq. (7): l_crit = k_crit * l_max = 0.6 m (Table I "l_risk" read as l_crit, PAPER_NOTES)
@@ -80,6 +82,33 @@ class RiskConfig:
     # tie-breaking rule applies); above the float32 rounding of the grid's scores (in [0, 3],
     # ulp <= 2.4e-7), far below any real score difference.
     tie_tol: float = 1e-6
+    # chosen: eq. (15) reads theta_bar as "the angular velocity required for rotation between two
+    # adjacent grids at the current moment": "step" turns the heading by dj columns within one
+    # control step, omega* = -theta_bar * dj / dt (clipped by eq. 19, which is why eq. 19 exists);
+    # "second" is the literal theta_bar * dj rad/s (one column per second: 1.8 deg per step).
+    omega_per: str = "step"
+    # chosen: which turn of eq. (15) sets omega*: "ring1" the literal layer-1 case (ring 1 is
+    # 0-0.7 m: an obstacle 1 m ahead changes nothing until it is within 0.7 m); "path" the sum of
+    # eq. (15) over every layer, -theta_bar * (j_last - j_r), which points the robot along the
+    # whole minimum-score path.
+    omega_from: str = "ring1"
+    # chosen (issue 12): the score grid of eq. (8)-(10) reads the scan as free length for the
+    # robot's whole body (``body_free_scan``) instead of for a point; a point-robot grid calls
+    # "free" the column beside an obstacle 0.15 m off the centre line and drives into it.
+    grid_body: bool = True
+    # chosen (issue 12): hysteresis. While the robot turns (|omega^{t-1}| >= half of omega_max),
+    # ring-1 columns that would turn it the other way cost this much more (score units; a cell
+    # scores 0..3). Without it a goal dead behind an obstacle flips a* between left and right
+    # every step and the robot creeps into the obstacle.
+    turn_commit: float = 0.5
+    # chosen (issue 12): a* never drives the body into what the LiDAR sees: v* is capped so one
+    # step covers at most the body's free length (body_free_scan) over the beams the turn sweeps,
+    # less this margin (m). eq. (16) alone accelerates by k_s every step of a steady turn, even
+    # 5 cm from a wall.
+    stop_margin: float = 0.02
+    # experiment (issue 12): keep the previous speed when the turn leads into free space,
+    # v* = max(v*, min(v^{t-1}, the free-length cap)), instead of eq. (16)'s slow-down
+    keep_speed: bool = False
     # chosen: eq. (16) k_s "small" (deceleration floor, prevents stalling): 2.5 % of v_max
     k_s: float = 0.05
     # chosen: eq. (16) k_p "larger" (acceleration boost): 10 % of v_max
@@ -114,6 +143,10 @@ class RiskConfig:
             raise ValueError("n_beams / part must be an odd integer (sector centred on a beam)")
         if not 0 <= self.max_jump < self.part:
             raise ValueError("max_jump must be in [0, part)")
+        if self.omega_from not in ("ring1", "path"):
+            raise ValueError("omega_from must be 'ring1' or 'path'")
+        if self.omega_per not in ("step", "second"):
+            raise ValueError("omega_per must be 'step' (theta_bar * dj / dt) or 'second' (theta_bar * dj)")
         if self.k_eta_mode not in ("cumulative", "consecutive"):
             raise ValueError("k_eta_mode must be 'cumulative' (Algorithm 1) or 'consecutive' (eq. 14)")
         if not 0.0 < self.k_crit <= 1.0:

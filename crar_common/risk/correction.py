@@ -108,7 +108,7 @@ def corrected_action(columns: Sequence[int], v_prev: float, omega_prev: float,
     v_prev, omega_prev: the action executed at t-1 (m/s, rad/s).
     Returns (v* in [0, v_max] m/s, omega* in [-omega_max, omega_max] rad/s, CCW positive).
 
-    omega* = -theta_bar * dj (eq. 15), clipped first (eq. 19) so that v* is computed from the
+    omega* = -theta_bar * dj (eq. 15; / dt with ``omega_per = "step"``), clipped first (eq. 19) so that v* is computed from the
     turn rate actually commanded. Then, with omega_bar of eq. (17),
       |omega*| >= |omega^{t-1}|: v* = v^{t-1} (1 - min(|omega_bar|, omega_bar_max)) + k_s
       otherwise:                 v* = v^{t-1} (1 + |omega_bar|) + k_p                 # eq. (16)
@@ -116,8 +116,9 @@ def corrected_action(columns: Sequence[int], v_prev: float, omega_prev: float,
       |omega_bar| = |omega* - omega^{t-1}| / omega_max.
     Only the first branch can meet the guard (the second needs |omega^{t-1}| > |omega*| >= 0).
     """
-    dj = wrapped_column_offset(columns[0], cfg.j_r, cfg.part)
-    omega = -cfg.theta_bar * dj  # eq. (15), layer 1
+    # eq. (15): layer 1 alone, or summed over the layers (telescopes to j_last - j_r)
+    dj = wrapped_column_offset(columns[0] if cfg.omega_from == "ring1" else columns[-1], cfg.j_r, cfg.part)
+    omega = -cfg.theta_bar * dj / (cfg.dt if cfg.omega_per == "step" else 1.0)  # eq. (15), layer 1
     omega = min(max(omega, -cfg.omega_max), cfg.omega_max)  # eq. (19)
     if abs(omega_prev) < cfg.omega_prev_eps:
         w_bar = abs(omega - omega_prev) / cfg.omega_max  # guard for eq. (17)

@@ -36,7 +36,7 @@ import numpy as np
 
 from crar_common.risk.config import RiskConfig
 from crar_common.risk.correction import corrected_action, min_score_path
-from crar_common.risk.measurement import compute_score_grid
+from crar_common.risk.measurement import body_free_scan, compute_score_grid
 
 StateRiskMode = Literal["predicted", "instantaneous", "none"]
 
@@ -58,6 +58,22 @@ class GateResult:
     score: np.ndarray | None = None  # float32[layer, part] grid used (for display)
     v_policy: float | None = None  # m/s, the noise-free policy action eq. (14) compared with a*
     omega_policy: float | None = None  # rad/s
+
+
+def _against(omega_prev: float, part: int) -> np.ndarray:
+    """float32[part]: 1 for the columns whose turn (eq. 15: omega = -theta_bar * dj, dj the
+    wrapped offset, + = clockwise) has the opposite sign of omega_prev, else 0."""
+    dj = (np.arange(part) + part // 2) % part - part // 2
+    return (np.sign(-dj) * np.sign(omega_prev) < 0).astype(np.float32)
+
+
+def _free_speed(free: np.ndarray, omega: float, cfg: RiskConfig) -> float:
+    """m/s: the body's free length over the beams from straight ahead to where omega turns the
+    heading within one step, less ``stop_margin``, covered in one step."""
+    n = len(free)
+    k = int(round(omega * cfg.dt / (2.0 * np.pi / n)))  # beams swept, + = counter-clockwise
+    idx = np.arange(min(0, k), max(0, k) + 1) % n
+    return max(0.0, float(free[idx].min()) - cfg.stop_margin) / cfg.dt
 
 
 def _trigger_sigma(risk_now: float, predicted: Sequence[float], trusted: Sequence[bool],
@@ -117,9 +133,16 @@ class RiskCorrector:
             return GateResult(activated=False, sigma=None, v=float(v), omega=float(omega),
                               v_star=None, omega_star=None, columns=None, agreed=None,
                               k_eta=self.k_eta, switched_off=self.switched_off)
-        score = compute_score_grid(scan, goal_bearing, cfg)  # eq. (8)-(10)
+        grid_scan = body_free_scan(scan, cfg.body_radius, cfg.l_max) if cfg.grid_body else scan
+        score = compute_score_grid(grid_scan, goal_bearing, cfg)  # eq. (8)-(10)
+        if cfg.turn_commit > 0.0 and abs(omega_prev) >= 0.5 * cfg.omega_max:
+            score = score.copy()
+            score[0] += cfg.turn_commit * _against(omega_prev, cfg.part)  # keep turning the same way
         cols, _ = min_score_path(score, cfg.max_jump, cfg.j_r, cfg.tie_tol)  # eq. (11)-(12)
         v_star, omega_star = corrected_action(cols, v_prev, omega_prev, cfg)  # eq. (15)-(19)
+        if cfg.grid_body:  # the body may not move further than it is free along the turn it makes
+            cap = _free_speed(grid_scan, omega_star, cfg)
+            v_star = min(max(v_star, min(v_prev, cap)) if cfg.keep_speed else v_star, cap)
         v_ref = v if v_policy is None else v_policy
         omega_ref = omega if omega_policy is None else omega_policy
         agreed = abs(omega_star - omega_ref) <= cfg.k_omega and abs(v_star - v_ref) <= cfg.k_nu  # eq. (14)

@@ -118,6 +118,32 @@ def score_terms(scan: np.ndarray, goal_bearing: float,
     return psi_lidar, psi_area, _angle(g, goal_bearing)  # eq. (10)
 
 
+@lru_cache(maxsize=4)
+def _relative_bearings(n: int) -> tuple[np.ndarray, np.ndarray]:
+    ang = np.arange(n) * (2.0 * np.pi / n)
+    rel = ang[None, :] - ang[:, None]  # [k, h]: bearing of beam h seen from direction k
+    return np.cos(rel), np.sin(rel)
+
+
+def body_free_scan(scan: np.ndarray, radius: float, l_max: float, hit_eps: float = 1e-3) -> np.ndarray:
+    """How far the robot's disc (``radius`` metres) can move along each beam direction before
+    it touches a LiDAR return: float64[N_l] metres, in [0, scan]. The score grid sees the robot
+    as a point; fed this scan instead (issue 12), a column is free only when the whole body fits
+    through it. For a return h at range l_h and bearing b_h, direction k is blocked at
+    s - sqrt(R^2 - d^2), with s = l_h cos(b_h - b_k) > 0 and lateral offset d = l_h sin(b_h - b_k),
+    |d| < R (the standard configuration-space scan of local planners)."""
+    scan = np.asarray(scan, dtype=np.float64)
+    if radius <= 0.0:
+        return scan
+    cos, sin = _relative_bearings(len(scan))
+    hit = scan < l_max - hit_eps  # beams without a return block nothing
+    s = scan[None, :] * cos
+    d = scan[None, :] * sin
+    ok = (np.abs(d) < radius) & (s > 0.0) & hit[None, :]
+    reach = np.where(ok, s - np.sqrt(np.maximum(radius * radius - d * d, 0.0)), np.inf).min(axis=1)
+    return np.clip(np.minimum(scan, reach), 0.0, None)
+
+
 def compute_score_grid(scan: np.ndarray, goal_bearing: float, cfg: RiskConfig) -> np.ndarray:
     """Risk score grid of eq. (8): float32[layer, part], higher = riskier.
 
