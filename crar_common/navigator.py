@@ -8,7 +8,9 @@
 
 ``scan`` is the policy's LiDAR convention: ``n_beams`` (180) ranges in metres, beam k at
 +k * 360 / n_beams degrees counter-clockwise from straight ahead; values are clipped to
-[l_min, l_max]. The goal is given in the robot's frame: distance in metres and bearing in
+[l_min, l_max]. Or pass a ``crar_common.acting.laser.LaserScan`` (any beam count, field of view,
+first angle, inf and NaN, mounting yaw): it is resampled to that convention first, and
+``Command.scan_coverage`` says how much of the circle the sensor saw. The goal is given in the robot's frame: distance in metres and bearing in
 radians (+ = counter-clockwise). ``v``, ``omega`` are the robot's current velocities.
 
 A navigator keeps each robot's state (its 3-scan stack, previous action, risk streak and the
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from crar_common.acting.core import RobotState, act_batch, initial_state
+from crar_common.acting.laser import LaserScan, resample
 from crar_common.acting.observation import SensorInput
 from crar_common.acting.params import ActingParams
 
@@ -37,6 +40,7 @@ class Command:
     predicted_risk: tuple[float, float, float]  # normalised risk' at t+1..t+3 (zeros without predictor)
     risk_now: float  # normalised real risk of this scan (eq. 5-7)
     corrected: bool  # the Risk Correction module replaced the policy's action
+    scan_coverage: float = 1.0  # share of the circle a LaserScan covered (1 for a native scan)
 
 
 class Navigator:
@@ -69,9 +73,12 @@ class Navigator:
     def act_many(self, inputs: dict[str, tuple], correct: bool | None = None) -> dict[str, Command]:
         """One step of several robots: name -> (scan, goal_distance, goal_angle, v, omega)."""
         names = list(inputs)
-        sensors = []
+        sensors, coverage = [], {}
+        r = self.params.cfg.env.robot
         for name in names:
             scan, rho, phi, v, omega = inputs[name]
+            if isinstance(scan, LaserScan):
+                scan, coverage[name] = resample(scan, r.n_beams, r.l_min, r.l_max)
             arr = np.asarray(scan, np.float32)
             if arr.shape != (self.n_beams,):
                 raise ValueError(f"robot {name!r}: scan must have {self.n_beams} ranges, got shape {arr.shape}")
@@ -86,5 +93,6 @@ class Navigator:
         for name, st, o, res in zip(names, states, observed, results, strict=True):
             self._robots[name] = st
             out[name] = Command(float(res.action[0]), float(res.action[1]),
-                                tuple(float(x) for x in o.predicted), float(o.risk_now), bool(res.corrected))
+                                tuple(float(x) for x in o.predicted), float(o.risk_now), bool(res.corrected),
+                                coverage.get(name, 1.0))
         return out

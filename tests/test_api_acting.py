@@ -186,3 +186,31 @@ def test_activating_another_config_starts_robots_afresh(run_dir, tmp_path):
     np.testing.assert_allclose([got["v"], got["omega"]], res.action, atol=TOL)
 
 
+
+
+def test_laser_scan_gives_what_the_equivalent_native_scan_gives(server):
+    """A 360-beam, 360-degree LaserScan whose beam pairs hold the native scan's values (as
+    each 2-degree sector's minimum) answers like the 180-beam scan; a 270-degree sensor reports
+    its coverage."""
+    import math
+
+    native = scan_at(3)
+    # sensor beam i looks at b = i - 1 degrees; sector k covers [2k - 1, 2k + 1): its two beams
+    # read native[k] (b = 2k) and native[k] + 0.3 (b = 2k - 1), so their minimum is native[k]
+    ranges = [native[(b // 2) % 180] if b % 2 == 0 else native[((b + 1) // 2) % 180] + 0.3
+              for b in range(-1, 359)]
+    laser = {"angle_min": math.radians(-1), "angle_increment": math.radians(1), "range_min": 0.05,
+             "range_max": 12.0, "ranges": ranges}
+    a = server.client.post("/act", headers=AUTH, json={**body("ls-a", 3), "reset": True}).json()
+    b = server.client.post("/act", headers=AUTH, json={**body("ls-b"), "scan": None, "reset": True,
+                                                       "laser_scan": laser}).json()
+    assert (a["v"], a["omega"], a["predicted_risk"]) == (b["v"], b["omega"], b["predicted_risk"])
+    assert a["scan_coverage"] == b["scan_coverage"] == 1.0
+    wide = {"angle_min": -2.35619449, "angle_increment": 0.00436332313, "range_min": 0.02, "range_max": 30.0,
+            "ranges": [2.0] * 1081}
+    c = server.client.post("/act", headers=AUTH, json={**body("ls-c"), "scan": None, "laser_scan": wide}).json()
+    assert 135 / 180 <= c["scan_coverage"] <= 137 / 180
+    # ROS's inf / NaN travel as strings or null
+    d = server.client.post("/act", headers=AUTH, json={**body("ls-d"), "scan": None, "laser_scan": {
+        **laser, "ranges": ["inf"] * 100 + [None] * 10 + ["nan", "-inf"] + [3.0] * 248}})
+    assert d.status_code == 200, d.text

@@ -164,3 +164,24 @@ def test_fuzz_from_the_openapi_schema_no_5xx(server):
     assert statuses.get(200) and statuses.get(422), statuses  # valid and invalid inputs both reached
     assert server.client.get("/healthz").status_code == 200
 
+
+
+@pytest.mark.parametrize("laser,msg", [
+    ({"angle_min": 0.0, "angle_increment": 0.0, "ranges": [1.0]}, "angle_increment"),
+    ({"angle_min": 0.0, "angle_increment": 0.01, "ranges": [-1.0]}, "ranges must be >= 0"),
+    ({"angle_min": 0.0, "angle_increment": 0.01, "ranges": ["far"]}, "string"),
+    ({"angle_min": 0.0, "angle_increment": 0.01, "ranges": []}, "at least 1"),
+])
+def test_bad_laser_scans_are_422(server, laser, msg):
+    r = server.client.post("/act", headers=AUTH, json={**body("bad-ls"), "scan": None, "laser_scan": laser})
+    assert r.status_code == 422 and msg in r.text
+    good = {"angle_min": 0.0, "angle_increment": 0.01, "ranges": [1.0]}
+    both = server.client.post("/act", headers=AUTH, json={**body("bad-ls"), "laser_scan": good})
+    assert both.status_code == 422 and "exactly one" in both.text
+
+
+def test_openapi_documents_laser_scan_with_a_270_degree_example(server):
+    spec = server.client.get("/openapi.json").json()
+    ls = spec["components"]["schemas"]["LaserScanIn"]
+    assert ls["examples"][0]["angle_min"] == pytest.approx(-2.35619449) and len(ls["examples"][0]["ranges"]) == 1081
+    assert "laser_scan" in spec["components"]["schemas"]["ActRequest"]["properties"]

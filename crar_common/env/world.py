@@ -179,6 +179,18 @@ class World:
         self._dyn_circles[nc:, :2] = self.ped_pos
 
     # ------------------------------------------------------------------ sensing
+    def scan_angles(self, x: float, y: float, yaw: float, angles: np.ndarray, range_max: float) -> np.ndarray:
+        """Another LiDAR at the same height: float64[N] metres along the bearings ``angles``
+        (rad, robot frame, + = CCW), ``inf`` where nothing is hit within range_max (as a ROS
+        driver reports it). For trying the resampler of real LiDARs in simulation."""
+        a = yaw + np.asarray(angles, dtype=np.float64)
+        h = self.robot.lidar_height
+        frm = np.column_stack([np.full(len(a), x), np.full(len(a), y), np.full(len(a), h)])
+        to = np.column_stack([x + range_max * np.cos(a), y + range_max * np.sin(a), np.full(len(a), h)])
+        hits = p.rayTestBatch(frm, to, numThreads=1, physicsClientId=self.client)
+        frac = np.fromiter((hh[2] for hh in hits), dtype=np.float64, count=len(a))
+        return np.where(frac < 1.0, frac * range_max, np.inf)
+
     def scan(self, x: float, y: float, yaw: float, rng: np.random.Generator | None = None) -> np.ndarray:
         """180-beam LiDAR: float32[180] metres, beam k at +2k deg (CCW) from the heading."""
         r = self.robot

@@ -39,6 +39,7 @@ class StepInput:
     omega: float  # rad/s
     correct: bool  # deploy-time Risk Correction for this step
     reset: bool  # start of a new episode: empty stack, zero previous action
+    coverage: float = 1.0  # share of the circle the robot's LiDAR saw (laser_scan)
 
 
 @dataclass(slots=True)
@@ -52,11 +53,12 @@ class StepResult:
     correct: bool
     model_id: str
     model_version: int
+    coverage: float = 1.0
 
     def as_dict(self) -> dict:
         return {"robot_id": self.robot_id, "v": self.v, "omega": self.omega,
                 "predicted_risk": self.predicted, "risk_now": self.risk_now, "corrected": self.corrected,
-                "correction_requested": self.correct, "model_id": self.model_id,
+                "correction_requested": self.correct, "scan_coverage": self.coverage, "model_id": self.model_id,
                 "model_version": self.model_version}
 
 
@@ -127,7 +129,7 @@ def step_batch(model: ServedModel, items: list[StepInput], registry: RobotRegist
         e.state = st
         out.append(StepResult(it.robot_id, float(res.action[0]), float(res.action[1]),
                               o.predicted.tolist(), float(o.risk_now), bool(res.corrected),
-                              it.correct, model.model_id, model.version))
+                              it.correct, model.model_id, model.version, it.coverage))
     return out
 
 

@@ -84,9 +84,16 @@ async def _parse(request: Request, model: type[BaseModel]):
                                       for err in e.errors(include_url=False)]) from None
 
 
-def _step_input(req: ActRequest, correct_default: bool) -> StepInput:
-    prev = None
-    if req.scans is not None:
+def _step_input(req: ActRequest, correct_default: bool, robot=None) -> StepInput:
+    prev, coverage = None, 1.0
+    if req.laser_scan is not None:  # the driver's scan, resampled by the acting core (docs/API.md)
+        from crar_common.acting.laser import LaserScan, resample
+        from crar_common.config import RobotConfig
+
+        r, ls = robot or RobotConfig(), req.laser_scan
+        scan, coverage = resample(LaserScan(ls.angle_min, ls.angle_increment, ls.as_array(), ls.range_min,
+                                            ls.range_max, ls.angle_max, ls.mount_yaw), r.n_beams, r.l_min, r.l_max)
+    elif req.scans is not None:
         arr = np.minimum(np.asarray(req.scans, np.float64), 1e6).astype(np.float32)
         scan, prev = arr[2], arr[:2]
     else:
@@ -99,7 +106,13 @@ def _step_input(req: ActRequest, correct_default: bool) -> StepInput:
         rho, phi = goal_polar(p.x, p.y, p.yaw, (g.x, g.y))
     return StepInput(req.robot_id, scan, prev, float(rho), wrap_angle(float(phi)), req.velocity.v,
                      req.velocity.omega, correct_default if req.correct is None else bool(req.correct),
-                     bool(req.reset))
+                     bool(req.reset), coverage)
+
+
+def _robot(state: AppState):
+    """The served model's robot (sensor limits for resampling a laser_scan), None before one."""
+    m = state.holder.current
+    return None if m is None else m.cfg.env.robot
 
 
 async def _run(state: AppState, items: list[StepInput]):
@@ -115,7 +128,7 @@ async def _run(state: AppState, items: list[StepInput]):
 async def act(request: Request) -> Response:
     req = await _parse(request, ActRequest)
     state: AppState = request.app.state.crar
-    res = await _run(state, [_step_input(req, state.settings.correct_default)])
+    res = await _run(state, [_step_input(req, state.settings.correct_default, _robot(state))])
     return _json(res[0].as_dict())
 
 
@@ -128,7 +141,8 @@ async def act_batch(request: Request) -> Response:
         return _json({"detail": [{"type": "too_long", "loc": ["body", "robots"],
                                   "msg": f"at most {state.settings.max_batch} robots per call"}]}, 422)
     d = state.settings.correct_default
-    res = await _run(state, [_step_input(r, d) for r in req.robots])
+    robot = _robot(state)
+    res = await _run(state, [_step_input(r, d, robot) for r in req.robots])
     return _json({"results": [r.as_dict() for r in res]})
 
 

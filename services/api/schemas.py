@@ -66,9 +66,56 @@ class Velocity(_Strict):
     omega: Annotated[Finite, Field(description="rad/s, current angular velocity, + = CCW")]
 
 
+MAX_LASER_BEAMS = 8192
+LaserValue = float | Annotated[str, Field(pattern=r"^([+-]?inf|nan)$")] | None
+_LASER_EXAMPLE = {  # a 270-degree sensor of 1,081 beams, 0.25 deg apart, starting behind-right
+    "angle_min": -2.35619449, "angle_max": 2.35619449, "angle_increment": 0.00436332313,
+    "range_min": 0.02, "range_max": 30.0, "mount_yaw": 0.0,
+    "ranges": [4.2] * 400 + ["inf"] * 200 + [None] * 4 + [1.25] * 477}
+
+
+class LaserScanIn(_Strict):
+    """A scan as a ROS ``sensor_msgs/LaserScan`` carries it: any beam count and field of view.
+    Resampled to the policy's 180 beams (docs/API.md, "Connecting your robot"): each output beam
+    takes the minimum valid range in its 2-degree sector; ``"inf"`` and values over range_max
+    are no return (l_max), ``"-inf"`` is an object under range_min (l_min), ``null`` / ``"nan"``
+    and values under range_min are invalid (skipped); sectors nobody saw read l_max and lower
+    ``scan_coverage`` in the response."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [_LASER_EXAMPLE]})
+
+    angle_min: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")]
+    angle_max: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")] | None = None
+    angle_increment: Annotated[float, Field(ge=-10.0, le=10.0, allow_inf_nan=False,
+                                            description="rad between beams; not 0")]
+    range_min: Annotated[float, Field(ge=0.0, le=1e3, allow_inf_nan=False, description="m")] = 0.0
+    range_max: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False, description="m")] = 1e6
+    mount_yaw: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False,
+                                      description="rad, sensor zero angle vs the robot's heading, + = CCW")] = 0.0
+    ranges: Annotated[list[LaserValue], Field(min_length=1, max_length=MAX_LASER_BEAMS,
+                                              description='metres; "inf", "-inf", "nan" or null allowed')]
+
+    @model_validator(mode="after")
+    def _geometry(self) -> LaserScanIn:
+        if self.angle_increment == 0.0:
+            raise ValueError("angle_increment must not be 0")
+        if any(isinstance(r, float) and r < 0 for r in self.ranges):
+            raise ValueError("ranges must be >= 0 (use \"-inf\" for an object closer than range_min)")
+        return self
+
+    def as_array(self):
+        import numpy as np
+
+        conv = {"inf": np.inf, "+inf": np.inf, "-inf": -np.inf, "nan": np.nan}
+        return np.array([np.nan if r is None else conv[r] if isinstance(r, str) else r for r in self.ranges],
+                        np.float64)
+
+
 class ActRequest(_Strict):
     robot_id: RobotId
     scan: Scan | None = Field(None, description="the scan at t; the service keeps t-2, t-1")
+    laser_scan: LaserScanIn | None = Field(None, description="the scan at t as the LiDAR driver publishes it "
+                                                             "(instead of scan)")
     scans: Annotated[list[Scan], Field(min_length=3, max_length=3)] | None = Field(
         None, description="t-2, t-1, t explicitly (instead of scan)")
     goal: Goal
@@ -80,8 +127,9 @@ class ActRequest(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> ActRequest:
-        if (self.scan is None) == (self.scans is None):
-            raise ValueError("give exactly one of scan (180 ranges at t) or scans (3 x 180: t-2, t-1, t)")
+        if sum(x is not None for x in (self.scan, self.scans, self.laser_scan)) != 1:
+            raise ValueError("give exactly one of scan (180 ranges at t), scans (3 x 180: t-2, t-1, t) "
+                             "or laser_scan (a LaserScan)")
         if self.goal.x is not None and self.pose is None:
             raise ValueError("a goal given as x, y needs the robot's pose {x, y, yaw}")
         return self
@@ -109,6 +157,8 @@ class ActResponse(BaseModel):
     risk_now: float = Field(description="normalised real risk of this scan, [0, 1]")
     corrected: bool = Field(description="the Risk Correction replaced the policy's action")
     correction_requested: bool
+    scan_coverage: float = Field(1.0, description="share of the 180 sectors a valid beam covered "
+                                                  "(below 1 for a laser_scan with a narrower field of view)")
     model_id: str
     model_version: int
 
