@@ -127,8 +127,9 @@ class RiskConfig:
     # chosen: eq. (14) k_nu, 10 % of v_max.
     k_nu: float = 0.2
     # chosen: eq. (13) [k_eta]: agreeing activations before the correction is switched off for
-    # good. Tuned so the switch-off lands near episode 100 (Sec. V-B-1; docs/DECISIONS.md).
-    k_eta_max: int = 50
+    # good. Calibrated so the switch-off lands near episode 100 (Sec. V-B-1): 17 switched it off
+    # at episode 96 in both calibration runs (docs/DECISIONS.md, tools/calibrate_k_eta.py).
+    k_eta_max: int = 17
     # Algorithm 1 counts k_eta up on every agreeing activation and has no reset branch
     # ("cumulative", the default); eq. (14)'s "k_eta = 0 otherwise" is kept as "consecutive".
     k_eta_mode: str = "cumulative"
