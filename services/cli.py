@@ -82,6 +82,7 @@ def train_cmd(
     seed: Annotated[int, typer.Option()] = _T.seed,
     run_dir: Annotated[Path | None, typer.Option(help="default runs/<variant>-s<seed>")] = None,
     resume: Annotated[bool, typer.Option(help="continue from the newest valid checkpoint in run-dir")] = False,
+    force: Annotated[bool, typer.Option(help="delete a previous run in run-dir and start afresh")] = False,
     save_replay: Annotated[bool, typer.Option(help="store the replay in checkpoints (exact resume)")] = False,
     utd: Annotated[float | None, typer.Option(help=f"learner updates per env step (default {_T.utd})")] = None,
     eval_every: Annotated[int | None, typer.Option(
@@ -111,14 +112,19 @@ def train_cmd(
         raise typer.BadParameter(str(e), param_hint="--variant") from e
     run_dir = run_dir or Path("runs") / f"{variant}-s{seed}"
     from crar_common.training.dirlock import DirLockedError
+    from crar_common.training.local import RunExistsError
 
     try:
-        trainer = LocalTrainer(cfg, run_dir, resume=resume, save_replay=save_replay, progress=not no_progress)
-    except (DirLockedError, ValueError) as e:  # another trainer on run-dir, or a checkpoint of other settings
+        trainer = LocalTrainer(cfg, run_dir, resume=resume, save_replay=save_replay, progress=not no_progress,
+                               force=force)
+    except (DirLockedError, ValueError, RunExistsError) as e:  # run-dir in use or holding another run
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from None
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
     try:
-        summary = trainer.run()
+        with logging_redirect_tqdm():  # log lines go through the bar's writer, never through a bar line
+            summary = trainer.run()
     except KeyboardInterrupt:
         typer.echo(f"stopped; resume with: crar train --local --variant {variant} --run-dir {run_dir} --resume")
         raise typer.Exit(130) from None

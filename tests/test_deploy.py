@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import time
-import zipfile
 from pathlib import Path
 
 import pytest
@@ -24,19 +23,13 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
-SCHEMA_CACHE = ROOT / ".cache" / "schemas" / "compose_spec.json"
+SCHEMA = ROOT / "tests" / "data" / "compose-spec" / "compose_spec.json"
 
 
 def compose_schema() -> dict:
-    """The Compose specification JSON schema, as shipped inside the docker-compose 1.29.2 wheel
-    (fetched by .ci/run with `pip download`; no network at test time)."""
-    if not SCHEMA_CACHE.exists():
-        wheels = sorted((ROOT / ".cache" / "wheels").glob("docker_compose-*.whl"))
-        assert wheels, "run: pip download --no-deps docker-compose==1.29.2 -d .cache/wheels (as .ci/run does)"
-        SCHEMA_CACHE.parent.mkdir(parents=True, exist_ok=True)
-        with zipfile.ZipFile(wheels[-1]) as z:
-            SCHEMA_CACHE.write_bytes(z.read("compose/config/compose_spec.json"))
-    return json.loads(SCHEMA_CACHE.read_text())
+    """The Compose specification JSON schema as docker-compose 1.29.2 ships it, vendored with
+    its Apache-2.0 licence (tests/data/compose-spec/README.md); no network at test time."""
+    return json.loads(SCHEMA.read_text())
 
 
 _VAR = re.compile(r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}")

@@ -247,3 +247,28 @@ def test_a_timeout_is_learned_as_the_config_says(overtime):
     assert (r, term) == ((-49.7, True) if overtime == "terminal" else (pytest.approx(0.3), False))
     assert timeout_for_learning(-100.0, True, False, {"reward_terms": {}}, overtime) == (-100.0, True)
     assert timeout_for_learning(0.5, False, False, info, overtime) == (0.5, False)
+
+
+def test_two_runs_never_mix_in_one_directory(tmp_path):
+    """Without --resume a directory that holds a run is refused (naming --resume and --force);
+    --force deletes the old run, so metrics.jsonl holds the new run only."""
+    from crar_common.training.local import RunExistsError
+
+    cfg = tiny_config("td3", episodes=1, warmup_steps=10, learning_starts=10)
+    t = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    t.run(1)
+    t.close()
+    with pytest.raises(RunExistsError, match="--resume.*--force"):
+        LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "services.cli", "train", "--local", "--variant", "td3", "--episodes", "1",
+           "--run-dir", str(tmp_path), "--no-progress"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1],
+                       timeout=120)
+    assert r.returncode == 2 and "--resume" in r.stderr and "--force" in r.stderr and "Traceback" not in r.stderr
+    t = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False, force=True)
+    assert not (tmp_path / "checkpoints").exists()
+    t.run(1)
+    t.close()
+    lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [x["episode"] for x in lines] == [1]

@@ -66,12 +66,47 @@ class AgentEvalPolicy:
         return self.agent.act(self.agent.observe(SensorInput.from_info(info)), correct=False).action
 
 
+def _hms(seconds: float) -> str:
+    s = int(max(0.0, seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class RunExistsError(RuntimeError):
+    """A run directory that already holds a run, opened without resume or force."""
+
+
+RUN_FILES = ("metrics.jsonl", "config.json", "done.json", "train.log")
+RUN_DIRS = ("checkpoints", "tb")
+
+
+def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
+    """Two runs never share a directory: without ``resume`` a directory that holds a run is
+    refused, unless ``force`` deletes that run first."""
+    held = [n for n in RUN_FILES if (run_dir / n).exists()] + [n for n in RUN_DIRS if (run_dir / n).is_dir()]
+    if resume or not held:
+        return
+    if not force:
+        raise RunExistsError(f"{run_dir} already holds a run ({', '.join(held)}): continue it with --resume, "
+                             "or start afresh with --force (deletes it)")
+    import shutil
+
+    for n in held:
+        p = run_dir / n
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    log.warning("--force: deleted the previous run in %s (%s)", run_dir, ", ".join(held))
+
+
 class LocalTrainer:
     def __init__(self, cfg: CRARConfig, run_dir: str | Path, resume: bool = False, save_replay: bool = False,
-                 progress: bool = True, tensorboard: bool = True):
+                 progress: bool = True, tensorboard: bool = True, force: bool = False):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self._lock = DirLock(self.run_dir, "trainer").acquire()  # before reading checkpoints
+        try:
+            prepare_run_dir(self.run_dir, resume, force)
+        except BaseException:
+            self._lock.release()
+            raise
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.save_replay, self.progress = save_replay, progress
         torch.set_num_threads(cfg.train.torch_threads)
@@ -160,19 +195,31 @@ class LocalTrainer:
 
         for s in old:
             signal.signal(s, _stop)
+        # tqdm's own ETA averages over the whole run (fast warm-up episodes, slow learning ones):
+        # the bar shows an ETA from the recent pace instead, with recent env steps/s and updates/s
         bar = tqdm(total=target, initial=self.episode, desc=f"train {self.cfg.variant.name}", unit="ep",
-                   disable=not self.progress)
+                   disable=not self.progress, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
         t0, steps0 = time.perf_counter(), self.env_steps
+        marks: deque[tuple[float, int, int]] = deque([(t0, self.env_steps, self.updates)], maxlen=11)
         try:
             while self.episode < target:
                 stats = self.run_episode()
                 if self._stop:
                     raise KeyboardInterrupt
-                stats["steps_per_s"] = (self.env_steps - steps0) / max(1e-9, time.perf_counter() - t0)
+                now = time.perf_counter()
+                marks.append((now, self.env_steps, self.updates))
+                ta, sa, ua = marks[0]
+                dt = max(1e-9, now - ta)
+                stats["steps_per_s"] = (self.env_steps - sa) / dt  # over the last <= 10 episodes
+                stats["updates_per_s"] = (self.updates - ua) / dt
                 self._log(stats)
                 bar.update(1)
-                bar.set_postfix(SR=f"{stats['success_rate_20']:.2f}", sigma=stats["sigma_stage"],
-                                k_eta=stats["k_eta"], corr="on" if stats["correction_on"] else "off")
+                eta = (target - self.episode) * dt / (len(marks) - 1)
+                bar.set_postfix_str(
+                    f"ETA {_hms(eta)}, {stats['steps_per_s']:.0f} steps/s, {stats['updates_per_s']:.0f} upd/s, "
+                    f"SR {stats['success_rate_20']:.2f}, sigma {stats['sigma_stage']}, k_eta {stats['k_eta']}, "
+                    f"correction {'on' if stats['correction_on'] else 'off'}"
+                    + ("" if self.updates else ", warm-up: no learning yet"))
                 if t.eval_every and self.episode % t.eval_every == 0:
                     self.evaluate()
                 if t.checkpoint_every and self.episode % t.checkpoint_every == 0:
