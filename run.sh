@@ -36,6 +36,10 @@ setup() {
   fi
 }
 
+# as `activate` would: subprocesses (Ray workers, the tests' servers) find the venv's python
+export VIRTUAL_ENV="$PWD/.venv"
+export PATH="$VIRTUAL_ENV/bin:$PATH"
+
 verb=${1:-}
 [ $# -gt 0 ] && shift
 case "$verb" in

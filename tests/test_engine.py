@@ -52,7 +52,8 @@ def memory_wiring(cfg, tmp):
 
 def redis_wiring(cfg, tmp, client):
     keys, layout = Keys("wiring"), ChunkLayout.for_config(cfg)
-    writer = RedisReplayWriter(client, keys, cfg.hash, 0, cfg.train.replay_capacity, 4, layout=layout, seq_base=0)
+    writer = RedisReplayWriter(client, keys, cfg.hash, 0, cfg.train.replay_capacity, 4, layout=layout,
+                               incarnation=0)  # the in-memory wiring's identity: the same seeds
     heldout = ReplayBuffer(cfg.predictor.heldout_size, **schema_kwargs(cfg))
     source = RedisReplaySource(client, keys, cfg.train.replay_capacity, cfg.hash, heldout=heldout,
                                heldout_every=heldout_every(cfg), layout=layout, schema=schema_kwargs(cfg))
@@ -230,3 +231,75 @@ def test_navigator_drives_an_episode_like_crar_eval():
         nav.act([1.0] * 90, 3.0, 0.0)
     with pytest.raises(ValueError, match="finite"):
         nav.act([float("nan")] * 180, 3.0, 0.0)
+
+
+# ---------------------------------------------------------------------------- actor reliability (issue 17)
+class _Calls:
+    """A weight store and a learner-status reader that record the order they are called in."""
+
+    def __init__(self, statuses):
+        self.calls, self.statuses = [], list(statuses)
+
+    def progress(self):
+        self.calls.append("status")
+        s = self.statuses.pop(0) if len(self.statuses) > 1 else self.statuses[0]
+        if isinstance(s, Exception):
+            raise s
+        return s
+
+    def fetch_if_newer(self, version):
+        self.calls.append("weights")
+        return None
+
+
+def _worker(cfg, calls, writer=None):
+    from crar_common.transport.replay import InMemoryReplay
+
+    return ActorWorker(cfg, 0, writer or InMemoryReplay(1000, cfg.hash), calls, progress=calls.progress,
+                       pull_every=1, max_ahead=100)
+
+
+@pytest.mark.parametrize("bad", [ConnectionError("redis away"), None, {"time": 0.0}])
+def test_back_pressure_fails_closed(bad):
+    """Status unreadable, missing, or lacking fields: the actor waits instead of collecting."""
+    import threading
+    import time
+
+    cfg = tiny_config("td3", learning_starts=10)
+    calls = _Calls([bad])
+    w = _worker(cfg, calls)
+    stop = threading.Event()
+    threading.Timer(0.4, stop.set).start()
+    t0 = time.monotonic()
+    w.throttle(stop)
+    assert time.monotonic() - t0 >= 0.35 and calls.calls.count("status") > 3
+    # a learner still filling its replay lets the actor run at once
+    ok = _Calls([{"replay_size": 0, "received": 0, "updates": 0, "time": time.time()}])
+    w2 = _worker(cfg, ok)
+    t0 = time.monotonic()
+    w2.throttle(threading.Event())
+    assert time.monotonic() - t0 < 0.2
+    w.env.close()
+    w2.env.close()
+
+
+def test_weights_are_pulled_after_the_back_pressure_wait():
+    import time
+
+    cfg = tiny_config("td3", learning_starts=10)
+    now = time.time()
+    ahead = {"replay_size": 500, "received": 10_000, "updates": 0, "time": now}
+    fine = {"replay_size": 500, "received": 10, "updates": 10, "time": now}
+    calls = _Calls([ahead, ahead, fine])
+    w = _worker(cfg, calls)
+    w.step()
+    w.env.close()
+    assert calls.calls[:4] == ["status", "status", "status", "weights"]
+
+
+def test_a_restarted_actor_draws_new_episodes():
+    from crar_common.training.actor_loop import train_episode_seed
+
+    assert train_episode_seed(0, 1, 5) == train_episode_seed(0, 1, 5, 0)  # the local wiring: unchanged
+    seeds = {train_episode_seed(0, 1, 5, inc) for inc in (0, 12345, 2**62 + 7)}
+    assert len(seeds) == 3

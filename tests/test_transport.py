@@ -37,7 +37,7 @@ def test_chunk_round_trip_and_row_size():
     b = make_batch(5)
     blob = encode_chunk(b, HASH, weights_version=9, actor_id=3, seq=42)
     # 35*4 + 2*4 + 4 + 35*4 + 1 + 1 + 3*180*2 + 6*4 + 3*4 + 3 + 8 = 1421 bytes per transition
-    assert ROW_BYTES == 1421 and len(blob) == 44 + 5 * 1421
+    assert ROW_BYTES == 1421 and len(blob) == 52 + 5 * 1421  # header: 52 bytes with the incarnation
     c = decode_chunk(blob, HASH)
     assert (c.actor_id, c.seq, c.weights_version, len(c)) == (3, 42, 9, 5)
     for k, v in b.items():
@@ -168,7 +168,7 @@ def test_redis_writer_holds_data_while_redis_is_down(redis_server):
     assert w.flush() and w.pending_rows == 0 and w.sent == 30
     s = RedisReplaySource(client, keys, 1000, HASH)
     assert s.poll() == 30
-    assert int(client.hget(keys.produced, "1")) == 30
+    assert int(client.hget(keys.produced, f"1:{w.incarnation:x}")) == 30
 
 
 @pytest.fixture(params=["memory", "redis"])
@@ -211,3 +211,27 @@ def test_redis_weight_versions_never_go_back_after_a_flush(redis_client):
     redis_client.flushdb()  # Redis lost everything (no persistence, restarted)
     assert store.publish({"policy.w": torch.ones(2)}) == 4  # consumers holding v3 still see it as newer
     assert RedisWeightStore(redis_client, Keys("w3"), HASH).fetch_if_newer(3).version == 4
+
+
+def test_two_actors_with_one_id_lose_nothing_and_are_reported(redis_client, caplog):
+    """Issue 17: two live actor processes given the same actor id (or a replica that got a
+    still-live id) are two incarnations: every row of both is kept, the collision is counted and
+    logged as an error. A restart (the old process gone, a new one with the same id) is neither."""
+    keys = Keys("collide")
+    a = RedisReplayWriter(redis_client, keys, HASH, actor_id=5, capacity=10_000, chunk_size=5)
+    b = RedisReplayWriter(redis_client, keys, HASH, actor_id=5, capacity=10_000, chunk_size=5)
+    assert a.incarnation != b.incarnation
+    s = RedisReplaySource(redis_client, keys, 10_000, HASH)
+    for k in range(6):  # interleaved, as two live processes send
+        (a if k % 2 == 0 else b).add_batch(make_batch(5, 5 * k))
+        (a if k % 2 == 0 else b).flush()
+    assert s.poll() == 30 and s.duplicates == 0 and s.id_collisions >= 1
+    assert "used by two live actor processes" in caplog.text
+    restart = RedisReplaySource(redis_client, Keys("restart"), 10_000, HASH)
+    old = RedisReplayWriter(redis_client, Keys("restart"), HASH, actor_id=5, capacity=10_000)
+    old.add_batch(make_batch(5))
+    old.flush()
+    new = RedisReplayWriter(redis_client, Keys("restart"), HASH, actor_id=5, capacity=10_000)
+    new.add_batch(make_batch(5, 5))
+    new.flush()
+    assert restart.poll() == 10 and restart.id_collisions == 0 and restart.duplicates == 0

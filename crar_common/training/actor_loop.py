@@ -37,10 +37,12 @@ def actor_explore_std(base: float, actor_id: int) -> float:
     return base * _EXPLORE_SCALES[actor_id % len(_EXPLORE_SCALES)]
 
 
-def train_episode_seed(seed: int, actor_id: int, episode: int) -> int:
-    """The reset seed of training episode ``episode`` of actor ``actor_id`` in a run seeded
-    ``seed``: one rule for both wirings, disjoint from evaluation's ``episode_seed``."""
-    return int(np.random.SeedSequence([seed, _SEED_SALT, actor_id, episode]).generate_state(1)[0])
+def train_episode_seed(seed: int, actor_id: int, episode: int, incarnation: int = 0) -> int:
+    """The reset seed of training episode ``episode`` of actor ``actor_id`` (process
+    ``incarnation``) in a run seeded ``seed``: one rule for both wirings, disjoint from
+    evaluation's ``episode_seed``; a restarted actor (a new incarnation) draws new episodes."""
+    extra = [incarnation & 0xFFFFFFFF, incarnation >> 32] if incarnation else []
+    return int(np.random.SeedSequence([seed, _SEED_SALT, actor_id, episode, *extra]).generate_state(1)[0])
 
 
 def timeout_for_learning(reward: float, terminated: bool, truncated: bool, info: dict,
@@ -82,14 +84,15 @@ class ActorWorker:
         self.explore_std = actor_explore_std(cfg.td3.explore_std, actor_id) if explore_std is None else explore_std
         self.weights_timeout_s = weights_timeout_s
         self.progress, self.max_ahead = progress, max_ahead
-        self.max_throttle_s = 60.0
         self.throttled_s = 0.0
         self.env = NavEnv(cfg.train.scene, cfg.env)
         self.policy = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
         self.params = ActingParams.from_policy(cfg, self.policy, rho_max=self.env.rho_max)
         self.state = initial_state(self.params)
         self.adder = TransitionAdder(cfg.predictor.n_horizons, chunk_size)
-        self.rng = np.random.default_rng([cfg.train.seed, _SEED_SALT, actor_id])
+        self.incarnation = int(getattr(writer, "incarnation", 0))  # the writer's process identity
+        inc = [self.incarnation & 0xFFFFFFFF, self.incarnation >> 32] if self.incarnation else []
+        self.rng = np.random.default_rng([cfg.train.seed, _SEED_SALT, actor_id, *inc])
         self.weights_version = 0
         self.warmup = True
         self.stats = ActorStats()
@@ -135,25 +138,33 @@ class ActorWorker:
 
     def throttle(self, stop: Event) -> None:
         """Back-pressure (samples-per-insert): pause while the fleet's data runs more than
-        ``max_ahead`` transitions ahead of what the learner's update-to-data ratio has consumed."""
+        ``max_ahead`` transitions ahead of what the learner's update-to-data ratio has consumed.
+        Fails closed (issue 17): when the learner's status cannot be read, is missing or lacks a
+        field, or is stale, the actor waits (heartbeating) instead of collecting at full speed;
+        only a learner still filling its replay (under learning_starts) lets it run freely."""
         if self.progress is None:
             return
-        t0 = time.monotonic()
+        t0, last_log = time.monotonic(), time.monotonic()
         while not stop.is_set():
-            if time.monotonic() - t0 > self.max_throttle_s:  # never wait forever on a learner
-                log.warning("actor %d: learner far behind for %.0f s; collecting anyway", self.actor_id,
-                            self.max_throttle_s)
-                break
             try:
                 p = self.progress()
-            except Exception:
-                return
-            if not p or p.get("replay_size", 0) < self.cfg.train.learning_starts:
-                break
-            stale = time.time() - p.get("time", time.time()) > 5.0  # a stalled learner: wait for it
-            ahead = p.get("received", 0) - (self.cfg.train.learning_starts + p.get("updates", 0) / self.cfg.train.utd)
-            if not stale and ahead <= self.max_ahead:
-                break
+            except Exception as e:  # Redis away: what the learner can take is unknown, so wait
+                p, why = None, f"status unreadable ({e})"
+            else:
+                why = "no learner status" if not p else ""
+            if p and all(k in p for k in ("replay_size", "received", "updates", "time")):
+                if p["replay_size"] < self.cfg.train.learning_starts:
+                    break
+                stale = time.time() - p["time"] > 5.0  # a stalled learner: wait for it
+                ahead = p["received"] - (self.cfg.train.learning_starts + p["updates"] / self.cfg.train.utd)
+                if not stale and ahead <= self.max_ahead:
+                    break
+                why = "learner stalled" if stale else f"{ahead:.0f} transitions ahead of the learner"
+            elif p:
+                why = "learner status lacks fields"
+            if time.monotonic() - last_log > 30.0:
+                last_log = time.monotonic()
+                log.warning("actor %d waiting %.0f s: %s", self.actor_id, last_log - t0, why)
             self._heartbeat()
             stop.wait(0.05)
         self.throttled_s += time.monotonic() - t0
@@ -224,7 +235,8 @@ class ActorWorker:
         return self.stats
 
     def _begin_episode(self) -> None:
-        obs, info = self.env.reset(seed=train_episode_seed(self.cfg.train.seed, self.actor_id, self.stats.episodes))
+        obs, info = self.env.reset(seed=train_episode_seed(self.cfg.train.seed, self.actor_id, self.stats.episodes,
+                                                           self.incarnation))
         self.state = self.state.new_episode()
         (self._o,), (self.state,) = observe_batch(self.params, [self.state], [SensorInput.from_info(info)])
         self._episode_acc = {"return": 0.0, "steps": 0, "corrected": 0, "gap_v": [], "gap_w": [], "agreed": [],
@@ -234,9 +246,9 @@ class ActorWorker:
         """One control step: act (uniform actions during warm-up, else policy + noise, then the
         gated correction), step the env, hand the labelled transitions to the writer. Returns the
         episode's record when this step ended it, else None."""
-        if self.stats.env_steps % self.pull_every == 0:  # before acting: the newest weights and warm-up flag
+        if self.stats.env_steps % self.pull_every == 0:
+            self.throttle(stop or Event())  # wait first, then take the newest weights (issue 17)
             self.pull_weights()
-            self.throttle(stop or Event())
         if self._o is None:
             self._begin_episode()
         a_n = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) if self.warmup else None

@@ -167,6 +167,8 @@ class LearnerService:
                 **self.rates, "policy_lag": float(np.mean(self.lags)) if self.lags else 0.0,
                 "weights_version": self.weights_version, "time": time.time(), "checkpoint": self.last_checkpoint,
                 "bad_messages": getattr(self.source, "bad", 0), "offset": self.source.offset,
+                "duplicates": getattr(self.source, "duplicates", 0),  # resends skipped
+                "id_collisions": getattr(self.source, "id_collisions", 0),  # two live actors with one id
                 "env_steps": self.received}
 
     def _report(self, force: bool = False) -> None:

@@ -1,9 +1,11 @@
 """Wire formats: transition chunks and weights. Fixed dtypes, a small header, never pickle.
 
 Transition chunk (one Redis stream message, tens of transitions):
-    header  struct "<4sHHQqI16s" magic b"CRAR", schema version, actor id, per-actor sequence
-                                 number (for de-duplicating resends), weights version, row count n,
-                                 config hash (16 ASCII hex chars)
+    header  struct "<4sHHQQqI16s" magic b"CRAR", schema version, actor id, incarnation (a
+                                 random 64-bit id of the actor process, so two processes with
+                                 one actor id never look like one), per-incarnation sequence
+                                 number (for de-duplicating resends), weights version, row
+                                 count n, config hash (16 ASCII hex chars)
     body    for each field of the run's transition schema (``transition_schema(**schema_kwargs(cfg))``,
             the paper's sizes by default) in order: n rows of that field's dtype/shape,
             C-contiguous, little-endian. The schema is fixed by the config, whose hash is in the
@@ -30,8 +32,8 @@ from safetensors.torch import save as st_save
 from crar_common.replay.memory import transition_schema
 
 MAGIC = b"CRAR"
-SCHEMA_VERSION = 1
-_HEADER = struct.Struct("<4sHHQqI16s")
+SCHEMA_VERSION = 2  # 2: the incarnation id in the chunk header
+_HEADER = struct.Struct("<4sHHQQqI16s")
 
 
 class ChunkLayout:
@@ -64,16 +66,17 @@ class Chunk:
     weights_version: int
     config_hash: str
     data: dict[str, np.ndarray]  # field -> [n, *shape]
+    incarnation: int = 0  # the sending actor process (random per process)
 
     def __len__(self) -> int:
         return len(self.data["reward"])
 
 
 def encode_chunk(batch: Mapping[str, np.ndarray], config_hash: str, weights_version: int = 0, actor_id: int = 0,
-                 seq: int = 0, layout: ChunkLayout = DEFAULT_LAYOUT) -> bytes:
+                 seq: int = 0, layout: ChunkLayout = DEFAULT_LAYOUT, incarnation: int = 0) -> bytes:
     """batch: field -> array [n, *shape] (every schema field; weights_version optional)."""
     n = len(batch["reward"])
-    parts = [_HEADER.pack(MAGIC, SCHEMA_VERSION, int(actor_id), int(seq), int(weights_version), n,
+    parts = [_HEADER.pack(MAGIC, SCHEMA_VERSION, int(actor_id), int(incarnation), int(seq), int(weights_version), n,
                           config_hash.encode()[:16].ljust(16))]
     for name, shape, dt in layout.fields:
         if name == "weights_version" and name not in batch:
@@ -89,7 +92,7 @@ def encode_chunk(batch: Mapping[str, np.ndarray], config_hash: str, weights_vers
 def decode_chunk(blob: bytes, expect_hash: str | None = None, layout: ChunkLayout = DEFAULT_LAYOUT) -> Chunk:
     if not isinstance(blob, bytes | bytearray | memoryview) or len(blob) < _HEADER.size:
         raise DecodeError("message shorter than the chunk header")
-    magic, schema, actor_id, seq, wv, n, chash = _HEADER.unpack_from(blob, 0)
+    magic, schema, actor_id, incarnation, seq, wv, n, chash = _HEADER.unpack_from(blob, 0)
     if magic != MAGIC:
         raise DecodeError("bad magic: not a crar transition chunk")
     if schema != SCHEMA_VERSION:
@@ -105,7 +108,7 @@ def decode_chunk(blob: bytes, expect_hash: str | None = None, layout: ChunkLayou
         arr = np.frombuffer(blob, dtype=dt, count=count, offset=off).reshape(n, *shape)
         off += count * dt.itemsize
         data[name] = arr
-    return Chunk(int(actor_id), int(seq), int(wv), chash, data)
+    return Chunk(int(actor_id), int(seq), int(wv), chash, data, int(incarnation))
 
 
 @dataclass

@@ -24,7 +24,7 @@ class Keys:
         return self._k("replay")
 
     @property
-    def produced(self) -> str:  # hash actor_id -> transitions sent (acknowledged by Redis)
+    def produced(self) -> str:  # hash "actor_id:incarnation" -> transitions that process sent (acknowledged)
         return self._k("produced")
 
     @property

@@ -20,6 +20,7 @@ a resend after a dropped reply is recognised and skipped, so counts match exactl
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -53,8 +54,10 @@ class ReplayIngest:
         self.heldout, self.heldout_every = heldout, heldout_every
         self.received = 0
         self.bad = 0
-        self.duplicates = 0
-        self.last_seq: dict[int, int] = {}
+        self.duplicates = 0  # resends skipped (same actor process, sequence already seen)
+        self.id_collisions = 0  # chunks from two live processes that share one actor id
+        self.last_seq: dict[tuple[int, int], int] = {}  # (actor id, incarnation) -> last sequence
+        self._last_inc: dict[int, int] = {}  # actor id -> incarnation of its latest chunk
         self.new_versions: list[int] = []  # weights version of each chunk since the consumer last took them
 
     def _ingest_blob(self, blob, where: str) -> int:
@@ -64,10 +67,21 @@ class ReplayIngest:
             self.bad += 1
             log.warning("skipping replay message %s: %s", where, e)
             return 0
-        if chunk.seq <= self.last_seq.get(chunk.actor_id, -1):
+        key = (chunk.actor_id, chunk.incarnation)
+        if chunk.seq <= self.last_seq.get(key, -1):
             self.duplicates += 1
             return 0
-        self.last_seq[chunk.actor_id] = chunk.seq
+        prev = self._last_inc.get(chunk.actor_id)
+        if prev is not None and prev != chunk.incarnation and key in self.last_seq:
+            # back to an incarnation seen before another one: two live processes share this actor
+            # id (a restart only ever moves on to a new incarnation). Both streams are kept.
+            self.id_collisions += 1
+            if self.id_collisions == 1 or self.id_collisions % 100 == 0:
+                log.error("actor id %d is used by two live actor processes (incarnations %x and %x): "
+                          "give each actor its own CRAR_ACTOR_ID or leave it unset", chunk.actor_id, prev,
+                          chunk.incarnation)
+        self._last_inc[chunk.actor_id] = chunk.incarnation
+        self.last_seq[key] = chunk.seq
         if self.heldout is not None:
             held = (chunk.seq + np.arange(len(chunk))) % self.heldout_every == 0
             if held.any():
@@ -94,7 +108,8 @@ class ReplayIngest:
                 continue
             out.update({f"{prefix}.{k}": v[: buf.size] for k, v in buf.data.items()})
             out[f"{prefix}.ptr"] = np.array([buf.ptr, buf.size, buf.total_added])
-        out["ingest.last_seq"] = np.array(sorted(self.last_seq.items()), np.int64).reshape(-1, 2)
+        rows = sorted((a, i, q) for (a, i), q in self.last_seq.items())
+        out["ingest.last_seq"] = np.array(rows, np.uint64).reshape(-1, 3)
         return out
 
     def load_state_dict(self, z) -> None:
@@ -107,7 +122,7 @@ class ReplayIngest:
                 buf.data[k][: len(arr)] = arr
             buf.ptr, buf.size, buf.total_added = ptr, size, total
         if "ingest.last_seq" in z:
-            self.last_seq = {int(a): int(b) for a, b in z["ingest.last_seq"]}
+            self.last_seq = {(int(a), int(i)): int(q) for a, i, q in z["ingest.last_seq"]}
 
 
 class InMemoryReplay(ReplayIngest):
@@ -119,6 +134,7 @@ class InMemoryReplay(ReplayIngest):
                  actor_id: int = 0):
         super().__init__(capacity, config_hash, heldout, heldout_every, layout, schema)
         self.actor_id = actor_id
+        self.incarnation = 0  # one process, one actor: deterministic
         self._queued: deque[bytes] = deque()
         self.seq = 0  # next chunk's first-row index
         self.sent = 0
@@ -128,7 +144,7 @@ class InMemoryReplay(ReplayIngest):
     def add_batch(self, batch: Mapping[str, np.ndarray], weights_version: int = 0) -> None:
         n = len(batch["reward"])
         self._queued.append(encode_chunk(batch, self.config_hash, weights_version, self.actor_id, self.seq,
-                                         self.layout))
+                                         self.layout, self.incarnation))
         self.seq += n
 
     def flush(self) -> bool:
@@ -160,7 +176,7 @@ class RedisReplayWriter:
 
     def __init__(self, client, keys: Keys, config_hash: str, actor_id: int, capacity: int,
                  chunk_size: int = 32, max_pending_rows: int = 20_000, layout: ChunkLayout = DEFAULT_LAYOUT,
-                 seq_base: int | None = None):
+                 seq_base: int = 0, incarnation: int | None = None):
         self.client, self.keys, self.config_hash = client, keys, config_hash
         self.actor_id = actor_id
         self.maxlen = max(1, capacity // chunk_size)
@@ -168,17 +184,18 @@ class RedisReplayWriter:
         self._pending: deque[tuple[int, bytes]] = deque()
         self._pending_rows = 0
         self.layout = layout
-        # a chunk's seq is the index of its first row, counted from a base taken from the wall clock
-        # so a restarted actor with the same id keeps counting upwards (the learner skips
-        # seq <= the last one seen from that actor); tests pass seq_base=0
-        self.seq = time.time_ns() // 1_000 if seq_base is None else int(seq_base)
+        # this process's identity beside the numeric id: random, so a restarted actor, or two
+        # actors given the same id, never pass for one (the learner de-duplicates per incarnation)
+        self.incarnation = int.from_bytes(os.urandom(8), "little") >> 1 if incarnation is None else int(incarnation)
+        # a chunk's seq is the index of its first row in this incarnation's stream (+ seq_base)
+        self.seq = int(seq_base)
         self.sent = 0  # transitions acknowledged by Redis
         self.failures = 0
 
     def add_batch(self, batch: Mapping[str, np.ndarray], weights_version: int = 0) -> None:
         n = len(batch["reward"])
         self._pending.append((n, encode_chunk(batch, self.config_hash, weights_version, self.actor_id, self.seq,
-                                              self.layout)))
+                                              self.layout, self.incarnation)))
         self.seq += n
         self._pending_rows += n
 
@@ -201,7 +218,9 @@ class RedisReplayWriter:
                 pipe = self.client.pipeline(transaction=False)
                 for _, blob in batch:
                     pipe.xadd(self.keys.replay, {"d": blob}, maxlen=self.maxlen, approximate=True)
-                pipe.hincrby(self.keys.produced, str(self.actor_id), rows)
+                # idempotent: this process's cumulative count, set again on a resend (a pipeline
+                # cut mid-way may have applied it already; an increment would count twice)
+                pipe.hset(self.keys.produced, f"{self.actor_id}:{self.incarnation:x}", self.sent + rows)
                 pipe.execute()
             except (redis.RedisError, OSError) as e:  # down, timed out, OOM, read-only replica
                 self.failures += 1
