@@ -57,27 +57,40 @@ def test_non_finite_numbers_are_422(server, token):
     r = server.client.post("/act", content=raw, headers={**AUTH, "content-type": "application/json"})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][:3] == ["body", "goal", "angle"], r.text
     raw = json.dumps(body("nan")).replace("3.5,", f"{token},", 1)
-    assert server.client.post("/act", content=raw, headers=AUTH).status_code == 422
+    assert server.client.post("/act", content=raw, headers={**AUTH, "content-type": "application/json"}
+                              ).status_code == 422
 
 
-def test_malformed_and_oversized_bodies_are_422(server):
+def test_malformed_bodies_are_422_oversized_413_and_json_only(server):
     c = server.client
+    jauth = {**AUTH, "Content-Type": "application/json"}
     for raw in (b"", b"{", b"[]", b'"text"', b"\xff\xfe"):
-        r = c.post("/act", content=raw, headers=AUTH)
+        r = c.post("/act", content=raw, headers=jauth)
         assert r.status_code == 422, (raw, r.text)
+    # issue 17: a form or text/plain POST (what a web page can send without a preflight) is 415
+    ok = json.dumps(body("ctype")).encode()
+    for ctype in ("text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x"):
+        r = c.post("/act", content=ok, headers={**AUTH, "Content-Type": ctype})
+        assert r.status_code == 415 and "application/json" in r.text, ctype
+    assert c.post("/act", content=ok, headers=AUTH).status_code == 415  # no Content-Type at all
+    assert c.post("/model/follow", headers={**AUTH, "Content-Type": "text/plain"}).status_code == 415
+    assert c.post("/act", content=ok, headers={**AUTH, "Content-Type": "application/json; charset=utf-8"}
+                  ).status_code == 200
     big = json.dumps({"robots": [body(f"r{i}") for i in range(100)]}).encode()  # ~ 100 kB > 64 KiB
     assert len(big) > 65536
-    r = c.post("/act/batch", content=big, headers=AUTH)
-    assert r.status_code == 422 and "exceeds the limit of 65536 bytes" in r.text
+    r = c.post("/act/batch", content=big, headers=jauth)
+    assert r.status_code == 413 and "exceeds the limit of 65536 bytes" in r.text
+    r = c.post("/act/batch", content=big)  # refused before the token check, too
+    assert r.status_code == 413
 
     def chunks():
         for i in range(0, len(big), 8192):
             yield big[i:i + 8192]
 
-    r = c.post("/act/batch", content=chunks(), headers=AUTH)  # chunked: no Content-Length
-    assert r.status_code == 422 and "exceeds the limit" in r.text
+    r = c.post("/act/batch", content=chunks(), headers=jauth)  # chunked: no Content-Length
+    assert r.status_code == 413 and "exceeds the limit" in r.text
     small = json.dumps({"robots": [body("chunked")]}).encode()
-    r = c.post("/act/batch", content=iter([small[:100], small[100:]]), headers=AUTH)
+    r = c.post("/act/batch", content=iter([small[:100], small[100:]]), headers=jauth)
     assert r.status_code == 200, r.text
     assert c.post("/act", json=body("after"), headers=AUTH).status_code == 200
 

@@ -27,7 +27,7 @@ class APISettings(SettingsBase):
     robot_ttl_s: float = Field(30.0, gt=0, description="a robot's scan stack is dropped after this "
                                                        "many seconds without a call")
     max_robots: int = Field(10_000, ge=1, description="robots tracked at once (oldest dropped first)")
-    max_body_bytes: int = Field(2 * 1024 * 1024, ge=1024, description="larger request bodies get 422")
+    max_body_bytes: int = Field(2 * 1024 * 1024, ge=1024, description="larger request bodies get 413")
     max_batch: int = Field(256, ge=1, le=256, description="robots per /act/batch call")
     correct_default: bool = Field(False, description="CRAR_CORRECT_DEFAULT: deploy-time Risk "
                                                      "Correction when a request does not say")

@@ -73,10 +73,19 @@ def _too_large(limit: int, size: int | None) -> bytes:
     return json.dumps({"detail": [{"type": "body_too_large", "loc": ["body"], "msg": msg}]}).encode()
 
 
+def _bad_type(ctype: bytes) -> bytes:
+    msg = (f"Content-Type {ctype.decode(errors='replace')!r} is not accepted: send application/json"
+           if ctype else "a JSON body needs Content-Type: application/json")
+    return json.dumps({"detail": [{"type": "unsupported_media_type", "loc": ["header", "content-type"],
+                                   "msg": msg}]}).encode()
+
+
 class APIMiddleware:
-    """Pure ASGI (cheaper than BaseHTTPMiddleware on the /act path): per-request metrics, and
-    bodies over ``max_body`` bytes answered 422 without reading them (Content-Length) or as
-    soon as the limit is passed (chunked)."""
+    """Pure ASGI (cheaper than BaseHTTPMiddleware on the /act path): per-request metrics;
+    bodies over ``max_body`` bytes answered 413 before any other work, without reading them
+    (Content-Length) or as soon as the limit is passed (chunked); and POSTs whose Content-Type
+    is not application/json answered 415 (issue 17): a web page in an operator's browser can
+    send form or text/plain POSTs to a loopback API without a CORS preflight, never JSON ones."""
 
     def __init__(self, app, telemetry: Telemetry, max_body: int) -> None:
         self.app, self.telemetry, self.max_body = app, telemetry, max_body
@@ -94,14 +103,21 @@ class APIMiddleware:
             await send(message)
 
         try:
-            length = None
+            length, ctype = None, b""
             for k, v in scope["headers"]:
                 if k == b"content-length":
                     length = int(v) if v.isdigit() else None
-                    break
+                elif k == b"content-type":
+                    ctype = v
             if length is not None and length > self.max_body:
-                await _reject(send_wrapper, _too_large(self.max_body, length))
+                await _reject(send_wrapper, _too_large(self.max_body, length), 413)
                 return
+            if scope["method"] in ("POST", "PUT", "PATCH"):
+                media = ctype.split(b";")[0].strip().lower()
+                needs_json = scope.get("path", "").startswith("/act")
+                if (media and media != b"application/json") or (needs_json and not media):
+                    await _reject(send_wrapper, _bad_type(ctype), 415)
+                    return
             if length is None and scope["method"] in ("POST", "PUT", "PATCH"):
                 receive = await self._buffer(receive, send_wrapper)
                 if receive is None:
@@ -121,7 +137,7 @@ class APIMiddleware:
                 return None  # client went away
             body += message.get("body", b"")
             if len(body) > self.max_body:
-                await _reject(send, _too_large(self.max_body, None))
+                await _reject(send, _too_large(self.max_body, None), 413)
                 return None
             more = message.get("more_body", False)
         first = [{"type": "http.request", "body": bytes(body), "more_body": False}]
@@ -132,8 +148,8 @@ class APIMiddleware:
         return replay
 
 
-async def _reject(send, body: bytes) -> None:
-    await send({"type": "http.response.start", "status": 422,
+async def _reject(send, body: bytes, status: int) -> None:
+    await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
                             (b"connection", b"close")]})
     await send({"type": "http.response.body", "body": body})
