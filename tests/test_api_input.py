@@ -39,6 +39,11 @@ BAD = [
     ("velocity as text", {"velocity": {"v": "fast", "omega": 0}}, "valid number"),
     ("missing velocity", {"velocity": DROP}, "velocity"),
     ("scan of text", {"scan": ["far"] * 180}, "valid number"),
+    # issue 17: strict types and a bounded angle
+    ("number as a string", {"velocity": {"v": "1.5", "omega": 0}}, "valid number"),
+    ("bool as a number", {"velocity": {"v": True, "omega": 0}}, "valid number"),
+    ("yes as a bool", {"reset": "yes"}, "valid boolean"),
+    ("angle in degrees", {"goal": {"distance": 3.0, "angle": 45.0}}, "less than or equal to 3.14"),
 ]
 
 
@@ -177,6 +182,20 @@ def test_fuzz_from_the_openapi_schema_no_5xx(server):
     assert statuses.get(200) and statuses.get(422), statuses  # valid and invalid inputs both reached
     assert server.client.get("/healthz").status_code == 200
 
+
+
+def test_a_client_that_leaves_mid_body_is_no_server_error(server, caplog):
+    """Announce 5,000 bytes, send 40, disconnect: not an ERROR traceback, not counted as a 500."""
+    import socket
+
+    with socket.create_connection(("127.0.0.1", server.port)) as s:
+        s.sendall(b"POST /act HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 5000\r\n"
+                  + f"Authorization: Bearer {TOKEN}\r\n\r\n".encode() + b'{"robot_id": "gone", "scan": [1, 2,')
+    time.sleep(0.5)
+    assert server.client.get("/healthz").status_code == 200
+    metrics = server.client.get("/metrics").text
+    assert not [line for line in metrics.splitlines() if 'status="500"' in line and not line.startswith("#")]
+    assert "Traceback" not in caplog.text and not [r for r in caplog.records if r.levelname == "ERROR"]
 
 
 @pytest.mark.parametrize("laser,msg", [

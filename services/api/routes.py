@@ -16,6 +16,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from pydantic import BaseModel, ValidationError
+from starlette.requests import ClientDisconnect
 
 from crar_common.acting.observation import goal_polar, wrap_angle
 from crar_common.run_config import CRARConfig
@@ -76,7 +77,11 @@ _ACT_RESPONSES = {**_AUTH, **_NOT_READY, 422: {"description": "invalid request: 
 
 async def _parse(request: Request, model: type[BaseModel]):
     check_token(request)
-    body = await request.body()
+    try:
+        body = await request.body()
+    except ClientDisconnect:  # announced a body, sent part of it, left: nobody to answer (issue 17)
+        log.info("client left during the request body (%s)", request.url.path)
+        raise HTTPException(400, "the client disconnected before the body was complete") from None
     try:
         return model.model_validate_json(body)
     except ValidationError as e:

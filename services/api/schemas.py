@@ -9,6 +9,7 @@ return"; 0 reads as l_min, i.e. an obstacle at the sensor).
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -16,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 N_BEAMS = 180
 MAX_BATCH = 256
 COORD = 1e9  # metres: bound on world coordinates (differences stay finite in float64)
+ANGLE_MAX = math.pi * (1.0 + 1e-9)
 
 Range = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Scan = Annotated[list[Range], Field(min_length=N_BEAMS, max_length=N_BEAMS,
@@ -27,7 +29,8 @@ RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.:-]{1,64}$", examples=["ro
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict (issue 17): "1.5", true and "yes" are not numbers or booleans
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class Goal(_Strict):
@@ -35,8 +38,9 @@ class Goal(_Strict):
     ``pose`` in the request)."""
 
     distance: Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="m")] | None = None
-    angle: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False,
-                                    description="rad, + = CCW; wrapped to [-pi, pi)")] | None = None
+    # +-pi (a bearing from atan2; rounding allowed): a value in degrees beyond that must not pass
+    angle: Annotated[float, Field(ge=-ANGLE_MAX, le=ANGLE_MAX, allow_inf_nan=False,
+                                    description="rad in [-pi, pi], + = CCW")] | None = None
     x: Coord | None = None
     y: Coord | None = None
 
@@ -82,7 +86,7 @@ class LaserScanIn(_Strict):
     and values under range_min are invalid (skipped); sectors nobody saw read l_max and lower
     ``scan_coverage`` in the response."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [_LASER_EXAMPLE]})
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [_LASER_EXAMPLE]})
 
     angle_min: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")]
     angle_max: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")] | None = None
