@@ -125,7 +125,9 @@ def test_redis_outage_loses_nothing(cluster, redis_server):
         assert c.procs[f"actor{i}"].wait(timeout=240) == 0, c.log(f"actor{i}")
     produced = sum(json.loads(c.log(f"actor{i}").strip().splitlines()[-1])["produced"] for i in (0, 1))
     assert produced == 40000
-    assert any("replay send failed" in c.log(f"actor{i}") for i in (0, 1))  # the outage was felt and buffered
+    # the outage was felt: sends held in the buffer, or (back-pressure fails closed) collection paused
+    assert any("replay send failed" in c.log(f"actor{i}") or "status unreadable" in c.log(f"actor{i}")
+               for i in (0, 1))
     c.wait(lambda: c.status().get("received") == produced, 60, "the learner to receive every transition")
     assert c.procs["learner"].poll() is None
     assert sum(int(v) for v in c.client.hgetall(c.keys.produced).values()) == produced

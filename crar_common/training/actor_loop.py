@@ -144,7 +144,7 @@ class ActorWorker:
         only a learner still filling its replay (under learning_starts) lets it run freely."""
         if self.progress is None:
             return
-        t0, last_log = time.monotonic(), time.monotonic()
+        t0, last_log = time.monotonic(), -1e9
         while not stop.is_set():
             try:
                 p = self.progress()
@@ -162,9 +162,11 @@ class ActorWorker:
                 why = "learner stalled" if stale else f"{ahead:.0f} transitions ahead of the learner"
             elif p:
                 why = "learner status lacks fields"
-            if time.monotonic() - last_log > 30.0:
-                last_log = time.monotonic()
-                log.warning("actor %d waiting %.0f s: %s", self.actor_id, last_log - t0, why)
+            now = time.monotonic()
+            ordinary = why.endswith("ahead of the learner")  # plain back-pressure: quiet for 30 s
+            if now - last_log > 30.0 and (not ordinary or now - t0 > 30.0):
+                last_log = now
+                log.warning("actor %d waiting (%.0f s so far): %s", self.actor_id, now - t0, why)
             self._heartbeat()
             stop.wait(0.05)
         self.throttled_s += time.monotonic() - t0
