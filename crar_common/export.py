@@ -9,6 +9,8 @@ Files:
                           -> risk' float32[B, 3] in [0, 1] at t+1..t+3 (only for variants with one)
     constants.json        observation slots, sensor limits, rho_max, action scaling, trusted
                           horizons, the variant's state-risk mode, and the real-risk note
+    laser.py              the acting core's LiDAR resampler (numpy only): a robot with another
+                          LiDAR turns its LaserScan into the policy's 180 beams with it
 """
 
 from __future__ import annotations
@@ -66,6 +68,12 @@ def export_onnx(checkpoint: str | Path, out_dir: str | Path) -> dict[str, Path]:
                        "(the real risk of eq. 5-7 is not exported: leave 0 or compute it with crar_common.risk)",
     }
     files["constants"].write_text(json.dumps(consts, indent=1))
+    import shutil
+
+    from crar_common.acting import laser
+
+    files["laser"] = out / "laser.py"  # the same file the engine runs: numpy is all it needs
+    shutil.copyfile(laser.__file__, files["laser"])
     return files
 
 

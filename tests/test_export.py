@@ -24,7 +24,7 @@ def exported(tmp_path_factory) -> Path:
     r = subprocess.run([sys.executable, "-m", "services.cli", "export", "--onnx", str(out), "--checkpoint", MODEL],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert {p.name for p in out.iterdir()} == {"policy.onnx", "risk_predictor.onnx", "constants.json"}
+    assert {p.name for p in out.iterdir()} == {"policy.onnx", "risk_predictor.onnx", "constants.json", "laser.py"}
     return out
 
 
@@ -91,3 +91,14 @@ def test_readme_python_api_example_runs():
     assert r.returncode == 0, r.stderr
     v, omega, *_ = r.stdout.split()
     assert 0.0 <= float(v) <= 2.0 and -2.0 <= float(omega) <= 2.0
+
+
+def test_the_exported_resampler_runs_with_numpy_alone(exported):
+    """laser.py beside the ONNX files is the engine's resampler and imports nothing of crar."""
+    code = ("import sys, math, numpy as np; sys.modules['torch'] = None; from laser import LaserScan, resample; "
+            "out, cov = resample(LaserScan(-math.pi / 2, math.radians(1), np.full(181, 2.0)), 180, 0.12, 3.5); "
+            "print(round(cov, 3), float(out[0]))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=exported, capture_output=True, text=True, timeout=60,
+                       env={"PATH": "/usr/bin:/bin", "PYTHONPATH": ""})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["0.506", "2.0"]  # 91 of 180 sectors seen (-90..+90 deg), ahead at 2 m
