@@ -33,6 +33,8 @@ def make_policy(name: str):
         from crar_common.training.checkpoint import load_policy_from_checkpoint
 
         return load_policy_from_checkpoint(path)
+    if "/" in name or name.startswith((".", "~")):
+        raise ValueError(f"policy {name!r}: no such path (a checkpoint, run or model directory)")
     raise ValueError(f"unknown policy {name!r}: use one of {', '.join(BUILTIN)} or a checkpoint path")
 
 

@@ -16,27 +16,66 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="crar: CRAR risk-aware mapless navigation - simulate, train, evaluate, serve.")
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"crar {version('crar')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                               help="print the version and exit")] = False) -> None:
+    """crar: CRAR risk-aware mapless navigation - simulate, train, evaluate, serve."""
+
+
+def _fail(msg: str) -> None:
+    """One line on stderr, exit code 2, no traceback."""
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def _scene_or_fail(scene: str) -> None:
+    from crar_common.env.scene import load_scene
+
+    try:
+        load_scene(scene)
+    except (ValueError, OSError) as e:
+        _fail(f"--scene: {e}")
+
+
+def _policy_or_fail(name: str):
+    from crar_common.evaluation import make_policy
+
+    try:
+        return make_policy(name)
+    except ValueError as e:
+        _fail(f"--policy: {e}")
+
+
 @app.command("eval")
 def eval_cmd(
     policy: Annotated[str, typer.Option(help="orca | goal | random | stop | path to a checkpoint")] = "orca",
     scene: Annotated[str, typer.Option(help="train | test1 | test2 | density0 | density5 | density10 | file.json")] = "test1",
-    episodes: Annotated[int, typer.Option(min=1)] = 100,
-    seed: Annotated[int, typer.Option()] = 0,
-    out: Annotated[Path, typer.Option(help="output prefix; writes .json and .csv")] = Path("runs/eval/result"),
-    no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
+    episodes: Annotated[int, typer.Option(min=1, help="seeded episodes")] = 100,
+    seed: Annotated[int, typer.Option(help="evaluation seed: episode i is episode_seed(seed, i); 0 = test")] = 0,
+    out: Annotated[Path | None, typer.Option(
+        help="output prefix, writes <out>.json and <out>.csv; default runs/eval/<policy>_<scene>_s<seed>, "
+             "<policy> being the policy's name or its path with / as _")] = None,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
 ) -> None:
     """Evaluate a policy on seeded episodes and print a row in the layout of Table III."""
-    from crar_common.evaluation import evaluate, make_policy, write_results
+    from crar_common.evaluation import evaluate, write_results
     from crar_common.metrics import format_row
 
-    try:
-        pol = make_policy(policy)
-    except ValueError as e:
-        raise typer.BadParameter(str(e), param_hint="--policy") from e
+    _scene_or_fail(scene)
+    pol = _policy_or_fail(policy)
     res = evaluate(pol, scene, episodes, seed, config=getattr(pol, "env_config", None), progress=not no_progress)
     name = getattr(pol, "name", policy)
-    if out == Path("runs/eval/result"):
-        out = Path("runs/eval") / f"{Path(name).name}_{Path(scene).stem}_s{seed}"
+    if out is None:  # named after the run: two checkpoints of different runs never collide
+        tag = policy.strip("./").replace("/", "_") if Path(policy).exists() else policy
+        out = Path("runs/eval") / f"{tag}_{Path(scene).stem}_s{seed}"
     js, cs = write_results(out, name, scene, seed, res)
     typer.echo(format_row(name, Path(scene).stem, res["aggregate"]))
     typer.echo(f"wrote {js} and {cs}")
@@ -44,10 +83,10 @@ def eval_cmd(
 
 @app.command("render")
 def render_cmd(
-    scene: Annotated[str, typer.Option()] = "test2",
+    scene: Annotated[str, typer.Option(help="a shipped scene (crar scenes) or a scene .json")] = "test2",
     seed: Annotated[int, typer.Option(help="evaluation seed; episode --index of it is drawn")] = 0,
     index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
-    out: Annotated[Path, typer.Option()] = Path("scene.png"),
+    out: Annotated[Path, typer.Option(help="PNG file to write")] = Path("scene.png"),
     policy: Annotated[str | None, typer.Option(help="drive this policy and draw its trajectory")] = None,
 ) -> None:
     """Top-down picture of a scene with start, goal, obstacles, routes and optionally a driven path."""
@@ -57,12 +96,13 @@ def render_cmd(
     from crar_common.env.scene import episode_seed, load_scene, sample_episode
     from crar_common.render import render_scene
 
+    _scene_or_fail(scene)
     sc = load_scene(scene)
     path, title = None, None
     if policy:
-        from crar_common.evaluation import make_policy, run_episode
+        from crar_common.evaluation import run_episode
 
-        pol = make_policy(policy)
+        pol = _policy_or_fail(policy)
         env = NavEnv(sc, getattr(pol, "env_config", None))
         m, extra = run_episode(env, pol, episode_seed(seed, index), index)
         env.close()
@@ -77,9 +117,9 @@ def render_cmd(
 def train_cmd(
     local: Annotated[bool, typer.Option("--local/--distributed", help="single process (default)")] = True,
     variant: Annotated[str, typer.Option(help=_VARIANTS)] = "crar",
-    scene: Annotated[str, typer.Option()] = _T.scene,
-    episodes: Annotated[int, typer.Option(min=1)] = _T.episodes,
-    seed: Annotated[int, typer.Option()] = _T.seed,
+    scene: Annotated[str, typer.Option(help="training scene")] = _T.scene,
+    episodes: Annotated[int, typer.Option(min=1, help="training episodes in total")] = _T.episodes,
+    seed: Annotated[int, typer.Option(help="run seed: networks and training episodes")] = _T.seed,
     run_dir: Annotated[Path | None, typer.Option(help="default runs/<variant>-s<seed>")] = None,
     resume: Annotated[bool, typer.Option(help="continue from the newest valid checkpoint in run-dir")] = False,
     force: Annotated[bool, typer.Option(help="delete a previous run in run-dir and start afresh")] = False,
@@ -89,7 +129,7 @@ def train_cmd(
         help=f"episodes between evaluations on {_T.eval_scene} (0: never; default {_T.eval_every})")] = None,
     checkpoint_every: Annotated[int | None, typer.Option(help=f"episodes (default {_T.checkpoint_every})")] = None,
     torch_threads: Annotated[int | None, typer.Option(help=f"torch CPU threads (default {_T.torch_threads})")] = None,
-    no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
 ) -> None:
     """Train a policy. --local runs env, acting function and learners in this process."""
     import logging
@@ -152,16 +192,18 @@ def export_cmd(
 
 @app.command("risk-map")
 def risk_map_cmd(
-    scene: Annotated[str, typer.Option()] = "test2",
-    seed: Annotated[int, typer.Option()] = 0,
-    index: Annotated[int, typer.Option()] = 0,
+    scene: Annotated[str, typer.Option(help="a shipped scene (crar scenes) or a scene .json")] = "test2",
+    seed: Annotated[int, typer.Option(help="evaluation seed")] = 0,
+    index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
     step: Annotated[int, typer.Option(help="drive this many steps with --policy before drawing")] = 40,
-    policy: Annotated[str, typer.Option()] = "goal",
-    out: Annotated[Path, typer.Option()] = Path("risk.png"),
+    policy: Annotated[str, typer.Option(help="who drives until --step: orca | goal | random | stop | a checkpoint")] = "goal",
+    out: Annotated[Path, typer.Option(help="PNG file to write")] = Path("risk.png"),
 ) -> None:
     """Fig. 4: a local top view beside the risk-score heatmap with the corrected path's cells."""
     from crar_common.risk_map import render_risk_map
 
+    _scene_or_fail(scene)
+    _policy_or_fail(policy)
     typer.echo(f"wrote {render_risk_map(out, scene, seed, index, step, policy)}")
 
 
@@ -175,7 +217,7 @@ def reproduce_cmd(
     remeasure: Annotated[bool, typer.Option(help="measure Table II again even if stored")] = False,
     export: Annotated[Path | None, typer.Option(help="also write each method's seed-0 policy here (e.g. models)")] = None,
     archive_to: Annotated[Path | None, typer.Option("--archive", help="copy logs + evaluations (no checkpoints) here")] = None,
-    no_progress: Annotated[bool, typer.Option("--no-progress")] = False,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
 ) -> None:
     """Train every method, evaluate on test env 1/2 and the density sweep, write Tables II-V and Figs. 4, 6-8."""
     import logging
@@ -225,7 +267,7 @@ def actor_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: Varian
               config_file: ConfigOpt = None,
               actor_id: Annotated[int | None, typer.Option(help="env CRAR_ACTOR_ID")] = None,
               max_steps: Annotated[int | None, typer.Option(help="stop after this many env steps")] = None,
-              chunk_size: Annotated[int | None, typer.Option()] = None) -> None:
+              chunk_size: Annotated[int | None, typer.Option(help="env CRAR_CHUNK_SIZE: transitions per Redis message")] = None) -> None:
     """Collection process: envs + acting function -> transitions to the Redis replay."""
     from services.actor.main import main as actor_main
 
@@ -238,11 +280,11 @@ def actor_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: Varian
 def learner_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: VariantOpt = None, seed: SeedOpt = None,
                 config_file: ConfigOpt = None,
                 checkpoint_dir: Annotated[Path | None, typer.Option(help="env CRAR_CHECKPOINT_DIR")] = None,
-                max_updates: Annotated[int | None, typer.Option()] = None,
-                publish_every: Annotated[int | None, typer.Option()] = None,
-                checkpoint_every: Annotated[int | None, typer.Option()] = None,
-                min_replay: Annotated[int | None, typer.Option()] = None,
-                tensorboard_dir: Annotated[Path | None, typer.Option()] = None) -> None:
+                max_updates: Annotated[int | None, typer.Option(help="stop after this many updates")] = None,
+                publish_every: Annotated[int | None, typer.Option(help="updates between weight publications")] = None,
+                checkpoint_every: Annotated[int | None, typer.Option(help="updates between checkpoints")] = None,
+                min_replay: Annotated[int | None, typer.Option(help="transitions before updates start")] = None,
+                tensorboard_dir: Annotated[Path | None, typer.Option(help="write TensorBoard logs here")] = None) -> None:
     """Training process: Redis replay -> TD3 + risk predictor -> versioned weights and checkpoints."""
     from services.learner.main import main as learner_main
 
@@ -253,9 +295,9 @@ def learner_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: Vari
 
 
 @app.command("cluster")
-def cluster_cmd(actors: Annotated[int, typer.Option(min=1)] = 2, redis_url: RedisOpt = None, run_id: RunOpt = None,
+def cluster_cmd(actors: Annotated[int, typer.Option(min=1, help="actor processes")] = 2, redis_url: RedisOpt = None, run_id: RunOpt = None,
                 variant: VariantOpt = None, seed: SeedOpt = None,
-                run_dir: Annotated[Path, typer.Option()] = Path("runs/cluster"),
+                run_dir: Annotated[Path, typer.Option(help="checkpoints and logs")] = Path("runs/cluster"),
                 duration: Annotated[float | None, typer.Option(help="seconds, then stop everything")] = None) -> None:
     """Learner + N actors as local processes around a Redis (an already running one, or one started here)."""
     from services.cluster import run_cluster

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import inspect
 
+import pytest
+
 from crar_common.run_config import VARIANTS, TrainConfig
 from services.api.settings import APISettings
 from services.cli import train_cmd
@@ -33,3 +35,58 @@ def test_every_process_shares_one_settings_base():
     t, api = TrainConfig(), APISettings(checkpoint="models/crar-s0")
     assert (api.seed, api.scene, api.utd) == (t.seed, t.scene, t.utd)
     assert api.algorithm_config().hash == CommonSettings().algorithm_config().hash
+
+
+def _crar(*args: str, timeout: float = 120):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=Path(__file__).resolve().parents[1])
+
+
+@pytest.mark.parametrize("args,msg", [
+    (("eval", "--scene", "nowhere", "--episodes", "1"), "unknown scene 'nowhere'"),
+    (("render", "--scene", "nowhere"), "unknown scene 'nowhere'"),
+    (("risk-map", "--scene", "nowhere"), "unknown scene 'nowhere'"),
+    (("render", "--policy", "bogus"), "unknown policy 'bogus'"),
+    (("risk-map", "--policy", "bogus"), "unknown policy 'bogus'"),
+    (("eval", "--policy", "runs/no/such/run", "--episodes", "1"), "no such path"),
+    (("api", "--checkpoint", "/nonexistent"), "no such path"),
+])
+def test_bad_arguments_get_one_line_and_exit_2(args, msg):
+    """Issue 15: what is wrong and what is valid, exit code 2, no traceback."""
+    r = _crar(*args)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert msg in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_version_and_help_on_every_option():
+    import typer.main
+
+    from services.cli import app
+
+    r = _crar("--version")
+    assert r.returncode == 0 and r.stdout.startswith("crar ")
+    cmd = typer.main.get_command(app)
+    missing = [(n, p.name) for n, sub in cmd.commands.items() for p in sub.params
+               if not getattr(p, "help", None) and p.name != "help"]
+    assert missing == []
+
+
+def test_eval_outputs_are_named_after_the_run(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    names = set()
+    for model in ("crar-s0", "td3-s0"):
+        r = subprocess.run([sys.executable, "-m", "services.cli", "eval", "--policy", str(root / "models" / model),
+                            "--scene", "test1", "--episodes", "1", "--no-progress"], capture_output=True, text=True,
+                           timeout=180, cwd=tmp_path, env={**__import__("os").environ, "PYTHONPATH": str(root)})
+        assert r.returncode == 0, r.stderr
+        names |= {p.name for p in (tmp_path / "runs" / "eval").glob("*.json")}
+    assert len(names) == 2 and all(n.endswith("_test1_s0.json") for n in names)
+    assert any("crar-s0" in n for n in names) and any("td3-s0" in n for n in names)

@@ -23,13 +23,19 @@ def _loopback(host: str) -> bool:
 
 def api(
     host: Annotated[str, typer.Option(help="bind address; keep loopback unless behind a TLS proxy")] = "127.0.0.1",
-    port: Annotated[int, typer.Option(min=1, max=65535)] = 8000,
+    port: Annotated[int, typer.Option(min=1, max=65535, help="TCP port")] = 8000,
     checkpoint: Annotated[Path | None, typer.Option(
         help="env CRAR_CHECKPOINT: a checkpoint dir (pinned), or a run / checkpoints dir (newest, followed)")] = None,
     redis_url: Annotated[str | None, typer.Option(help="env CRAR_REDIS_URL: status and live weights")] = None,
     run_id: Annotated[str | None, typer.Option(help="env CRAR_RUN_ID: namespaces every Redis key")] = None,
+    wait_for_checkpoint: Annotated[bool, typer.Option(
+        help="start even when --checkpoint does not exist yet, and serve once a checkpoint appears")] = False,
 ) -> None:
     """Serve /act, /status and /checkpoints over HTTP (OpenAPI docs at /docs)."""
+    if checkpoint is not None and not checkpoint.exists() and not wait_for_checkpoint:
+        typer.echo(f"error: --checkpoint {checkpoint}: no such path (pass --wait-for-checkpoint to start anyway "
+                   "and serve once a learner writes one)", err=True)
+        raise typer.Exit(2)
     raise typer.Exit(main(host=host, port=port, checkpoint=checkpoint, redis_url=redis_url, run_id=run_id))
 
 
