@@ -22,13 +22,12 @@ import numpy as np
 
 from crar_common.config import RobotConfig
 
-N_EXTRA = 5  # rho', phi', v', omega', risk'
-RHO, PHI, V, OMEGA, RISK = -5, -4, -3, -2, -1  # slots counted from the end of s_t
+RHO, PHI, V, OMEGA, RISK = -5, -4, -3, -2, -1  # slots counted from the end of s_t (RobotConfig.obs_dim)
 N_FEATS = 6  # the predictor's robot branch (Sec. IV-A), see robot_features
 
 
 def obs_dim(robot: RobotConfig) -> int:
-    """Length of s_t for this LiDAR: n_sectors + 5 (eq. 26)."""
+    """Length of s_t for this LiDAR: n_sectors + 5 (eq. 26; ``RobotConfig.obs_dim``)."""
     return robot.obs_dim
 
 
