@@ -1,10 +1,10 @@
 """The engine's costs on this machine: the acting core per control step (B = 1, and per robot at
 B = 16), and the local wiring's env steps/s while learning (actor + learner in one process).
 
-    python bench/bench_engine.py [--steps 3000] [--reps 5]
+    python bench/bench_engine.py [--steps 3000] [--reps 3] [--utd 1.0]
 
 Medians of --reps repeats, all in one run; the local-wiring figure is env steps/s of a CRAR run
-at the default config (warm-up 2000, learning from 1000, utd 0.5, one torch thread) over its
+at the default config (warm-up 2000, learning from 1000, one torch thread) and --utd over its
 first --steps steps, so learning takes up the later part.
 """
 
@@ -43,7 +43,7 @@ def core_cost(reps: int) -> dict[str, float]:
     return out
 
 
-def local_throughput(steps: int, reps: int) -> float:
+def local_throughput(steps: int, reps: int, utd: float) -> float:
     import torch
 
     from crar_common.run_config import make_config
@@ -52,7 +52,7 @@ def local_throughput(steps: int, reps: int) -> float:
     rates = []
     for r in range(reps):
         with tempfile.TemporaryDirectory() as d:
-            t = LocalTrainer(make_config("crar", torch_threads=1, eval_every=0, checkpoint_every=0, seed=r), d,
+            t = LocalTrainer(make_config("crar", torch_threads=1, eval_every=0, checkpoint_every=0, seed=r, utd=utd), d,
                              progress=False, tensorboard=False)
             torch.set_num_threads(1)
             t0 = time.perf_counter()
@@ -68,11 +68,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--utd", type=float, default=1.0, help="learner updates per env step (0.5 before issue 12)")
     a = ap.parse_args()
     for k, v in core_cost(5).items():
         print(f"{k}: {v:.3f} ms")
-    print(f"local wiring, first {a.steps} env steps of CRAR (utd 0.5, 1 thread): "
-          f"{local_throughput(a.steps, a.reps):.0f} env steps/s (median of {a.reps})")
+    print(f"local wiring, first {a.steps} env steps of CRAR (utd {a.utd}, 1 thread): "
+          f"{local_throughput(a.steps, a.reps, a.utd):.0f} env steps/s (median of {a.reps})")
 
 
 if __name__ == "__main__":
