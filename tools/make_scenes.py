@@ -169,19 +169,9 @@ def maze_scene(n_peds: int = 10, name: str = "maze") -> dict:
                        min_gap=1.4, route_gap=0.9)
     movers = make_movers(rng, 2, (3, 37, 23, 37), keep + obstacles, sx, sy)
     movers += make_movers(rng, 3, (3, 37, 43, 53), keep + obstacles + movers, sx, sy)
-    for k, m in enumerate(movers):
-        m["name"] = f"mover{k}"
-    return {
-        "name": name, "size": [sx, sy], "time_limit_s": 150.0,
-        "description": f"Maze (an extra scene, not the paper's): 40x60 m, {n_peds} pedestrians, 20 obstacles of "
-                       "which 5 move suddenly, two full-width walls with offset doorways, speeds [0, 2] m/s.",
-        "obstacles": boundary(sx, sy) + walls + obstacles + movers,
-        "pedestrians": [{"route": r, "radius": 0.3} for r in routes[:n_peds]],
-        "speed_range": [0.0, 2.0],
-        "start_region": {"x": [3, 37], "y": [2, 6]}, "goal_region": {"x": [3, 37], "y": [54, 57.5]},
-        "min_start_goal": 45.0,
-        "extra": {"counted_obstacles": "walls are structure; the 20 obstacles are 15 static + 5 movers"},
-    }
+    desc = (f"Maze (an extra scene, not the paper's): 40x60 m, {n_peds} pedestrians, 20 obstacles of which 5 "
+            "move suddenly, two full-width walls with offset doorways, speeds [0, 2] m/s.")
+    return _hall_crossing(name, desc, walls + obstacles, movers, routes[:n_peds])
 
 
 def test2_scene(n_peds: int = 10, name: str = "test2") -> dict:
@@ -216,16 +206,21 @@ def test2_scene(n_peds: int = 10, name: str = "test2") -> dict:
                        min_gap=1.4, route_gap=0.9)
     movers = make_movers(rng, 2, (*dense, 22, 38), keep + obstacles, sx, sy)
     movers += make_movers(rng, 3, (6, 33, 41, 53), keep + obstacles + movers, sx, sy)
+    desc = (f"Test env 2 (Sec. V-A-2, Fig. 7): 40x60 m, {n_peds} pedestrians, 20 obstacles of which 5 move "
+            "suddenly, free-standing impassable wall segments on the left and in the centre, a central route "
+            "and a less obstructed right side, entities denser near the target, speeds [0, 2] m/s.")
+    return _hall_crossing(name, desc, walls + obstacles, movers, routes[:n_peds])
+
+
+def _hall_crossing(name: str, description: str, static: list, movers: list, routes: list) -> dict:
+    """A 40x60 m hall crossed from south to north in 150 s (test env 2 and the maze)."""
     for k, m in enumerate(movers):
         m["name"] = f"mover{k}"
+    sx, sy = 40.0, 60.0
     return {
-        "name": name, "size": [sx, sy], "time_limit_s": 150.0,
-        "description": f"Test env 2 (Sec. V-A-2, Fig. 7): 40x60 m, {n_peds} pedestrians, 20 obstacles of which 5 "
-                       "move suddenly, free-standing impassable wall segments on the left and in the centre, "
-                       "a central route and a less obstructed right side, entities denser near the target, "
-                       "speeds [0, 2] m/s.",
-        "obstacles": boundary(sx, sy) + walls + obstacles + movers,
-        "pedestrians": [{"route": r, "radius": 0.3} for r in routes[:n_peds]],
+        "name": name, "size": [sx, sy], "time_limit_s": 150.0, "description": description,
+        "obstacles": boundary(sx, sy) + static + movers,
+        "pedestrians": [{"route": r, "radius": 0.3} for r in routes],
         "speed_range": [0.0, 2.0],
         "start_region": {"x": [3, 37], "y": [2, 6]}, "goal_region": {"x": [3, 37], "y": [54, 57.5]},
         "min_start_goal": 45.0,
