@@ -79,7 +79,8 @@ def write_results(out_prefix: str | Path, method: str, scene: str, seed: int, re
     """Write <prefix>.json (aggregate + every episode) and <prefix>.csv (one row per episode)."""
     out_prefix = Path(out_prefix)
     out_prefix.parent.mkdir(parents=True, exist_ok=True)
-    js, cs = out_prefix.with_suffix(".json"), out_prefix.with_suffix(".csv")
+    # appended, not with_suffix: a prefix such as runs/eval/crar@ckpt-1.5_test1 keeps its dots
+    js, cs = out_prefix.parent / f"{out_prefix.name}.json", out_prefix.parent / f"{out_prefix.name}.csv"
     agg = result["aggregate"]
     js.write_text(json.dumps({"method": method, "scene": scene, "seed": seed, "aggregate": agg,
                               "columns": list(TABLE_COLUMNS),
