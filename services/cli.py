@@ -129,6 +129,8 @@ def train_cmd(
         help=f"episodes between evaluations on {_T.eval_scene} (0: never; default {_T.eval_every})")] = None,
     checkpoint_every: Annotated[int | None, typer.Option(help=f"episodes (default {_T.checkpoint_every})")] = None,
     torch_threads: Annotated[int | None, typer.Option(help=f"torch CPU threads (default {_T.torch_threads})")] = None,
+    device: Annotated[str | None, typer.Option(
+        help="the learner's device: cpu, cuda or cuda:N (default $CRAR_DEVICE, else cpu); acting stays on the CPU")] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
 ) -> None:
     """Train a policy. --local runs env, acting function and learners in this process."""
@@ -150,13 +152,19 @@ def train_cmd(
         cfg = make_config(variant, **over)
     except ValueError as e:
         raise typer.BadParameter(str(e), param_hint="--variant") from e
+    from crar_common.training.learner import resolve_device
+
+    try:
+        device = str(resolve_device(device))
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--device") from e
     run_dir = run_dir or Path("runs") / f"{variant}-s{seed}"
     from crar_common.training.dirlock import DirLockedError
     from crar_common.training.local import RunExistsError
 
     try:
         trainer = LocalTrainer(cfg, run_dir, resume=resume, save_replay=save_replay, progress=not no_progress,
-                               force=force)
+                               force=force, device=device)
     except (DirLockedError, ValueError, RunExistsError) as e:  # run-dir in use or holding another run
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from None
@@ -284,14 +292,15 @@ def learner_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: Vari
                 publish_every: Annotated[int | None, typer.Option(help="updates between weight publications")] = None,
                 checkpoint_every: Annotated[int | None, typer.Option(help="updates between checkpoints")] = None,
                 min_replay: Annotated[int | None, typer.Option(help="transitions before updates start")] = None,
-                tensorboard_dir: Annotated[Path | None, typer.Option(help="write TensorBoard logs here")] = None) -> None:
+                tensorboard_dir: Annotated[Path | None, typer.Option(help="write TensorBoard logs here")] = None,
+                device: Annotated[str | None, typer.Option(help="env CRAR_DEVICE: cpu, cuda or cuda:N")] = None) -> None:
     """Training process: Redis replay -> TD3 + risk predictor -> versioned weights and checkpoints."""
     from services.learner.main import main as learner_main
 
     raise typer.Exit(learner_main(redis_url=redis_url, run_id=run_id, variant=variant, seed=seed,
                                   config_file=config_file, checkpoint_dir=checkpoint_dir, max_updates=max_updates,
                                   publish_every=publish_every, checkpoint_every=checkpoint_every,
-                                  min_replay=min_replay, tensorboard_dir=tensorboard_dir))
+                                  min_replay=min_replay, tensorboard_dir=tensorboard_dir, device=device))
 
 
 @app.command("cluster")

@@ -272,9 +272,14 @@ def test_inference_policy_matches_learner_and_explores_reproducibly() -> None:
     pol = InferencePolicy(SMALL)
     pol.load_state_dict(learner.policy_state())
     obs = np.random.default_rng(0).random((4, 35), dtype=np.float32)
+    assert learner.actor.bf16 and not pol.net.bf16  # the learner trains in bf16, acting is fp32
     with torch.no_grad():
+        mixed = to_env_action(learner.actor(torch.from_numpy(obs)).numpy())
+        learner.actor.bf16 = False
         expected = to_env_action(learner.actor(torch.from_numpy(obs)).numpy())
     np.testing.assert_allclose(pol.act(obs), expected, atol=1e-6)
+    # bf16 keeps about 3 significant digits in the hidden layers: (v, omega) within 0.02 of fp32
+    np.testing.assert_allclose(mixed, expected, atol=0.02)
     single = pol.act(obs[0])
     assert single.shape == (2,) and single.dtype == np.float32
     e1 = pol.act(obs[0], explore_std=0.3, rng=np.random.default_rng(1))

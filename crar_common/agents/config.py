@@ -56,6 +56,10 @@ class TD3Config:
     # chosen: DDPG paper's uniform(-3e-3, 3e-3) output layer, so the untrained policy starts near
     #  a_n = 0
     out_init_scale: float = 3e-3
+    # chosen (issue 13): the hidden layers of the learner's networks under bf16 autocast, output
+    #  layers, weights, gradients and Adam in fp32 (networks.run_mixed); 1.5x faster updates on
+    #  this CPU at equal learning (docs/DECISIONS.md "Learner speed"). Acting and export are fp32.
+    bf16: bool = True
 
     def __post_init__(self) -> None:
         _as_tuple(self, "hidden")
@@ -131,8 +135,12 @@ class PredictorConfig:
     heldout_fraction: float = 0.05
     # chosen: held-out samples per evaluation; MSE standard error about 2% of itself
     heldout_size: int = 2048
-    # chosen: predictor updates between held-out evaluations (cheap: one forward of heldout_size)
+    # chosen: learner updates between held-out evaluations (cheap: one forward of heldout_size)
     eval_every: int = 250
+    # chosen (issue 13): one predictor step every update_every-th learner update. Eq. (4) is a
+    #  supervised fit of a 35k-parameter net; a quarter of the steps still sees each labelled row
+    #  many times, and the curriculum holds (docs/DECISIONS.md "Learner speed")
+    update_every: int = 4
 
     def __post_init__(self) -> None:
         for name in ("conv_channels", "robot_fc", "mse_thresholds"):
@@ -141,6 +149,8 @@ class PredictorConfig:
             raise ValueError("mse_thresholds needs one value per horizon")
         if not 0.0 <= self.heldout_fraction < 1.0:
             raise ValueError("heldout_fraction must be in [0, 1)")
+        if self.update_every < 1:
+            raise ValueError("update_every must be >= 1")
 
     def with_(self, **changes: Any) -> PredictorConfig:
         return replace(self, **changes)

@@ -24,6 +24,24 @@ def _mlp(sizes: Sequence[int]) -> list[nn.Module]:
     return layers
 
 
+def run_mixed(seq: nn.Sequential, x: Tensor, n_tail: int) -> Tensor:
+    """``seq(x)`` with every layer but the last ``n_tail`` under bf16 autocast, the tail in fp32.
+
+    Issue 13: the hidden 256x256 matmuls dominate a TD3 update, and bf16 runs them about 4x
+    faster on CPUs with AMX / AVX512-BF16. The output layer stays fp32 so a Q value of about 100
+    keeps more than bf16's 3 significant digits (a TD error is a small difference of two such
+    values); the parameters, gradients and Adam state stay fp32 (autocast casts per use).
+    """
+    layers = list(seq)
+    with torch.autocast(x.device.type, torch.bfloat16):
+        for layer in layers[:-n_tail]:
+            x = layer(x)
+    x = x.float()
+    for layer in layers[-n_tail:]:
+        x = layer(x)
+    return x
+
+
 def init_mlp(module: nn.Module, out_layer: nn.Linear, out_scale: float) -> None:
     """Kaiming-uniform (ReLU gain) hidden layers with zero bias; a small uniform output layer.
 
@@ -47,11 +65,12 @@ class PolicyNet(nn.Module):
         hidden = list(cfg.hidden)
         self.out = nn.Linear(hidden[-1], cfg.act_dim)
         self.net = nn.Sequential(*_mlp([cfg.obs_dim, *hidden]), self.out, nn.Tanh())
+        self.bf16 = False  # set by the learner (TD3Config.bf16); acting and export stay fp32
         if cfg.kaiming_init:
             init_mlp(self, self.out, cfg.out_init_scale)
 
     def forward(self, obs: Tensor) -> Tensor:
-        return self.net(obs)
+        return run_mixed(self.net, obs, 2) if self.bf16 else self.net(obs)
 
 
 class QNet(nn.Module):
@@ -62,11 +81,13 @@ class QNet(nn.Module):
         hidden = list(cfg.hidden)
         self.out = nn.Linear(hidden[-1], 1)
         self.net = nn.Sequential(*_mlp([cfg.obs_dim + cfg.act_dim, *hidden]), self.out)
+        self.bf16 = False  # set by the learner (TD3Config.bf16)
         if cfg.kaiming_init:
             init_mlp(self, self.out, cfg.out_init_scale)
 
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
-        return self.net(torch.cat([obs, action], dim=-1)).squeeze(-1)
+        x = torch.cat([obs, action], dim=-1)
+        return (run_mixed(self.net, x, 1) if self.bf16 else self.net(x)).squeeze(-1)
 
 
 class ScanAttention(nn.Module):
@@ -125,7 +146,7 @@ class RiskPredictorNet(nn.Module):
             c_in, length = c_out, conv_out_len(length, cfg.conv_kernel, cfg.conv_stride, pad)
         self.conv = nn.Sequential(*convs)
         self.attention = ScanAttention(c_in)
-        self.pool = nn.MaxPool1d(cfg.pool)
+        self.pool = cfg.pool
         self.flat_dim = c_in * (length // cfg.pool)
         self.scan_fc = nn.Sequential(nn.Linear(self.flat_dim, cfg.scan_fc), nn.ReLU())
         self.robot_fc = nn.Sequential(*_mlp([cfg.n_feats, *cfg.robot_fc]))
@@ -135,7 +156,13 @@ class RiskPredictorNet(nn.Module):
 
     def forward(self, scans: Tensor, feats: Tensor) -> Tensor:
         x = torch.clamp(scans * self.inv_l_max, 0.0, 1.0)
-        h = self.pool(self.attention(self.conv(x))).flatten(1)
+        h = self.attention(self.conv(x))
+        # MaxPool1d(pool) as a reshape and a max: the same values, about a quarter of the time of
+        # torch's max_pool1d on these small maps (issue 13, bench/bench_learner_levers.py). On a
+        # tie amax splits the gradient where max_pool picks one entry; ties here are ReLU zeros,
+        # whose gradient is zero either way.
+        lp = h.shape[-1] // self.pool
+        h = h[..., : lp * self.pool].unflatten(-1, (lp, self.pool)).amax(-1).flatten(1)
         z = torch.cat([self.scan_fc(h), self.robot_fc(feats)], dim=-1)
         return self.heads(self.fuse(z))
 

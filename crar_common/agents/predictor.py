@@ -41,13 +41,15 @@ def masked_mse(pred: Tensor, target: Tensor, mask: Tensor) -> tuple[Tensor, Tens
 class RiskPredictorLearner:
     """Owns the RiskPredictorNet, its Adam optimiser, the curriculum stage and held-out errors."""
 
-    def __init__(self, cfg: PredictorConfig, seed: int = 0) -> None:
+    def __init__(self, cfg: PredictorConfig, seed: int = 0, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg
+        self.device = torch.device(device)
         init_seed = derive_seeds(seed, 3)[2]  # children 0, 1 of the same seed are TD3Learner's
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(init_seed)
             self.net = RiskPredictorNet(cfg)
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, foreach=True)
+        self.net.to(self.device)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, fused=True)
         self.thresholds = np.asarray(cfg.mse_thresholds, np.float64)
         self.stage = 1
         self.heldout_mse = np.full(cfg.n_horizons, np.inf)  # inf: not yet evaluated
@@ -88,9 +90,10 @@ class RiskPredictorLearner:
         targets float32[B, 3] risk' at t+1..t+3, masks float[B, 3] (1 = label exists).
         Metrics: losses/risk, risk/stage, risk/train_mse_h{sigma} per unlocked horizon.
         """
-        unlocked = torch.from_numpy(self.unlocked().astype(np.float32))
-        pred = self.net(scans.float(), feats.float())
-        loss, per_h, counts = masked_mse(pred, targets.float(), masks.float() * unlocked)
+        dev = self.device
+        unlocked = torch.from_numpy(self.unlocked().astype(np.float32)).to(dev)
+        pred = self.net(scans.to(dev).float(), feats.to(dev).float())
+        loss, per_h, counts = masked_mse(pred, targets.to(dev).float(), masks.to(dev).float() * unlocked)
         if counts.sum() > 0:  # an all-masked batch would still move Adam's moments: skip it
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -105,9 +108,10 @@ class RiskPredictorLearner:
     @torch.inference_mode()
     def evaluate(self, scans: Tensor, feats: Tensor, targets: Tensor, masks: Tensor) -> np.ndarray:
         """Held-out MSE per horizon, float64[H] (all heads, locked or not; NaN where no label)."""
-        pred = self.net(scans.float(), feats.float())
-        _, per_h, _ = masked_mse(pred, targets.float(), masks.float())
-        return per_h.double().numpy()
+        dev = self.device
+        pred = self.net(scans.to(dev).float(), feats.to(dev).float())
+        _, per_h, _ = masked_mse(pred, targets.to(dev).float(), masks.to(dev).float())
+        return per_h.double().cpu().numpy()
 
     # ----- inference
     def predict(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
@@ -122,11 +126,11 @@ class RiskPredictorLearner:
     @torch.inference_mode()
     def predict_batch(self, scans: Tensor, feats: Tensor) -> Tensor:
         """Batched torch path: float32[B, 3], clipped to [0, 1]."""
-        return self.net(scans.float(), feats.float()).clamp(0.0, 1.0)
+        return self.net(scans.to(self.device).float(), feats.to(self.device).float()).clamp(0.0, 1.0).cpu()
 
     def net_state(self) -> dict[str, Tensor]:
         """Flat ``{"predictor.<param>": tensor}`` copy for ``InferencePolicy.load_state_dict``."""
-        return {f"predictor.{k}": v.detach().clone() for k, v in self.net.state_dict().items()}
+        return {f"predictor.{k}": v.detach().to("cpu", copy=True) for k, v in self.net.state_dict().items()}
 
     # ----- checkpoint
     def state_dict(self) -> dict[str, Any]:

@@ -9,6 +9,7 @@ CleanRL's ``td3_continuous_action.py`` for the metric names.
 from __future__ import annotations
 
 import copy
+import logging
 from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
@@ -20,6 +21,8 @@ from torch import Tensor, nn
 from crar_common.agents.config import TD3Config
 from crar_common.agents.networks import PolicyNet, QNet
 from crar_common.config import config_hash, to_dict
+
+log = logging.getLogger(__name__)
 
 
 class RLBatch(Protocol):
@@ -59,7 +62,8 @@ def compute_td_target(
     """
     next_action = target_policy(batch.next_obs)
     if target_noise > 0.0:
-        noise = torch.randn(next_action.shape, generator=generator, dtype=next_action.dtype)
+        noise = torch.randn(next_action.shape, generator=generator, dtype=next_action.dtype,
+                            device=next_action.device)
         noise = (noise * target_noise).clamp(-noise_clip, noise_clip)
         next_action = (next_action + noise).clamp(-1.0, 1.0)
     q_next = target_critics[0](batch.next_obs, next_action)
@@ -80,23 +84,31 @@ class TD3Learner:
 
     Every ``update`` is one critic step; every ``cfg.policy_delay``-th also takes one actor
     step and moves all targets by polyak ``cfg.tau`` (TD3 updates targets with the actor).
-    Construction is deterministic given ``seed`` and leaves torch's global RNG untouched.
+    Construction is deterministic given ``seed`` and leaves torch's global RNG untouched; the
+    networks are initialised on the CPU and then moved to ``device``, so a seed gives the same
+    initial weights on any device.
     """
 
-    def __init__(self, cfg: TD3Config, seed: int = 0) -> None:
+    def __init__(self, cfg: TD3Config, seed: int = 0, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg
+        self.device = torch.device(device)
         init_seed, noise_seed = derive_seeds(seed, 2)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(init_seed)
             self.actor = PolicyNet(cfg)
             self.critics = nn.ModuleList(QNet(cfg) for _ in range(cfg.n_critics))
+        self.actor.to(self.device)
+        self.critics.to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, foreach=True)
-        self.critic_opt = torch.optim.Adam(
-            self.critics.parameters(), lr=cfg.critic_lr, foreach=True
-        )
-        self.noise_gen = torch.Generator().manual_seed(noise_seed)  # target smoothing noise
+        for net in (self.actor, self.actor_target, *self.critics, *self.critic_targets):
+            net.bf16 = cfg.bf16
+        # fused Adam: one kernel over all parameters; with bf16 it cut a TD3 update by 15 % on 1
+        # thread here (bench/bench_learner_levers.py), in fp32 it changed nothing
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr, fused=True)
+        # target smoothing noise
+        self.noise_gen = torch.Generator(device=self.device).manual_seed(noise_seed)
         self.critic_updates = 0
         self.actor_updates = 0
 
@@ -151,7 +163,7 @@ class TD3Learner:
 
     def policy_state(self) -> dict[str, Tensor]:
         """Flat ``{"policy.<param>": tensor}`` copy for ``InferencePolicy.load_state_dict``."""
-        return {f"policy.{k}": v.detach().clone() for k, v in self.actor.state_dict().items()}
+        return {f"policy.{k}": v.detach().to("cpu", copy=True) for k, v in self.actor.state_dict().items()}
 
     def state_dict(self) -> dict[str, Any]:
         """Everything for an exact resume: nets, targets, optimisers, counters, noise RNG.
@@ -171,6 +183,7 @@ class TD3Learner:
             "critic_updates": self.critic_updates,
             "actor_updates": self.actor_updates,
             "noise_rng": self.noise_gen.get_state(),
+            "noise_rng_device": self.device.type,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -188,4 +201,8 @@ class TD3Learner:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.critic_updates = int(state["critic_updates"])
         self.actor_updates = int(state["actor_updates"])
-        self.noise_gen.set_state(state["noise_rng"])
+        if state.get("noise_rng_device", "cpu") == self.device.type:
+            self.noise_gen.set_state(state["noise_rng"])
+        else:  # a CPU generator's state does not fit a CUDA one: the resume is exact but for the noise
+            log.warning("checkpoint's smoothing-noise RNG is for %s, this learner runs on %s: reseeded",
+                        state.get("noise_rng_device", "cpu"), self.device.type)

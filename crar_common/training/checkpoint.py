@@ -138,7 +138,9 @@ def load_weights(path: Path) -> dict[str, torch.Tensor]:
 
 
 def load_trainer_state(path: Path) -> dict[str, Any]:
-    return torch.load(path / "trainer.pt", weights_only=True)
+    # map to the CPU: a checkpoint written by a learner on a GPU loads on a machine without one;
+    # load_state_dict then copies each tensor onto the learner's device
+    return torch.load(path / "trainer.pt", weights_only=True, map_location="cpu")
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

@@ -4,6 +4,7 @@ predictor update on the same minibatch, and the sigma curriculum measured on hel
 from __future__ import annotations
 
 import logging
+import os
 from typing import Any
 
 import numpy as np
@@ -17,11 +18,32 @@ from crar_common.run_config import CRARConfig
 log = logging.getLogger(__name__)
 
 
+def resolve_device(device: str | None = None) -> torch.device:
+    """The learner's device: ``device``, else ``$CRAR_DEVICE``, else the CPU. Actors and the API
+    always act on the CPU. Asking for CUDA on a machine without it is an error, not a fallback."""
+    name = device or os.environ.get("CRAR_DEVICE") or "cpu"
+    try:
+        dev = torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"unknown device {name!r}: use cpu, cuda or cuda:N") from e
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} asked for, but torch sees no CUDA GPU here: use --device cpu")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {name!r}: the learner runs on cpu or cuda")
+    return dev
+
+
 class CRARLearner:
-    def __init__(self, cfg: CRARConfig):
+    """TD3 (or DDPG) and, for variants with one, the risk predictor, on ``device`` (see
+    ``resolve_device``). Batches arrive on the CPU and are moved there; weights and checkpoints
+    leave on the CPU, so actors, the API and a CPU-only machine read what a GPU learner wrote."""
+
+    def __init__(self, cfg: CRARConfig, device: str | torch.device | None = None):
         self.cfg = cfg
-        self.td3 = TD3Learner(cfg.td3, seed=cfg.train.seed)
-        self.pred = RiskPredictorLearner(cfg.predictor, seed=cfg.train.seed) if cfg.variant.predictor else None
+        self.device = device if isinstance(device, torch.device) else resolve_device(device)
+        self.td3 = TD3Learner(cfg.td3, seed=cfg.train.seed, device=self.device)
+        self.pred = (RiskPredictorLearner(cfg.predictor, seed=cfg.train.seed, device=self.device)
+                     if cfg.variant.predictor else None)
         self.updates = 0
 
     @property
@@ -35,8 +57,12 @@ class CRARLearner:
         return [float(x) for x in self.pred.heldout_mse] if self.pred else []
 
     def update(self, batch: TransitionBatch, heldout: ReplayBuffer | None = None) -> dict[str, float]:
+        if self.device.type != "cpu":
+            batch = type(batch)(*(t.to(self.device, non_blocking=True) for t in batch))
         m = self.td3.update(batch)
-        if self.pred is not None:  # eq. (4) on the first predictor.batch_size rows of the same sample
+        # eq. (4) on the first predictor.batch_size rows of the same sample, every update_every-th
+        # update (issue 13: the predictor step costs about as much as the TD3 step)
+        if self.pred is not None and self.updates % self.cfg.predictor.update_every == 0:
             n = self.cfg.predictor.batch_size
             m.update(self.pred.update(batch.scans[:n], batch.feats[:n], batch.risk_labels[:n], batch.risk_masks[:n]))
         self.updates += 1

@@ -40,14 +40,14 @@ class LearnerService:
                  status_sink: Callable[[dict], None] | None = None,
                  checkpoint_sink: Callable[[str, dict], None] | None = None,
                  publish_every: int = 50, checkpoint_every: int = 2000, min_replay: int | None = None,
-                 tensorboard_dir: str | Path | None = None, resume: bool = True):
+                 tensorboard_dir: str | Path | None = None, resume: bool = True, device: str | None = None):
         self.cfg = cfg
         self.source, self.weights = source, weights
         self.ckpt_dir = Path(ckpt_dir)
         self.status_sink, self.checkpoint_sink = status_sink, checkpoint_sink
         self.publish_every, self.checkpoint_every = publish_every, checkpoint_every
         self.min_replay = cfg.train.learning_starts if min_replay is None else min_replay
-        self.learner = CRARLearner(cfg)
+        self.learner = CRARLearner(cfg, device)
         self.rng = np.random.default_rng([cfg.train.seed, 31337])
         self.received_base = 0  # transitions received before this process (from the checkpoint)
         self.weights_version = 0

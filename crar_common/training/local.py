@@ -98,7 +98,7 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
 
 class LocalTrainer:
     def __init__(self, cfg: CRARConfig, run_dir: str | Path, resume: bool = False, save_replay: bool = False,
-                 progress: bool = True, tensorboard: bool = True, force: bool = False):
+                 progress: bool = True, tensorboard: bool = True, force: bool = False, device: str | None = None):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self._lock = DirLock(self.run_dir, "trainer").acquire()  # before reading checkpoints
@@ -114,13 +114,14 @@ class LocalTrainer:
         self.weights = InMemoryWeightStore(cfg.hash)
         try:
             self.learner = LearnerService(cfg, self.replay, self.weights, self.ckpt_dir, publish_every=PUBLISH_EVERY,
-                                          checkpoint_every=0, resume=resume)
+                                          checkpoint_every=0, resume=resume, device=device)
             self.actor = ActorWorker(cfg, 0, self.replay, self.weights, chunk_size=1, pull_every=1)
         except BaseException:  # e.g. a checkpoint of other settings: leave the directory to others
             self._lock.release()
             raise
         self.td3, self.pred = self.learner.learner.td3, self.learner.learner.pred
         self.best_sr = -1.0
+        self.wall_s = 0.0  # training wall time over all sessions of this run (kept in checkpoints)
         self.last_eval: dict[str, Any] | None = None
         self.recent: deque[str] = deque(maxlen=20)
         self.corrected_steps = 0
@@ -129,6 +130,7 @@ class LocalTrainer:
             self.actor.load_state_dict(meta["actors"][0])
             d = meta["driver"]
             self.best_sr, self.last_eval, self.corrected_steps = d["best_sr"], d["last_eval"], d["corrected_steps"]
+            self.wall_s = float(d.get("wall_s", 0.0))
             self.recent = deque(d["recent"], maxlen=20)
             log.info("resumed at episode %d (%d env steps, %d updates)", self.episode, self.env_steps, self.updates)
         self._sync()
@@ -199,7 +201,7 @@ class LocalTrainer:
         # the bar shows an ETA from the recent pace instead, with recent env steps/s and updates/s
         bar = tqdm(total=target, initial=self.episode, desc=f"train {self.cfg.variant.name}", unit="ep",
                    disable=not self.progress, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
-        t0, steps0 = time.perf_counter(), self.env_steps
+        t0, steps0, wall0 = time.perf_counter(), self.env_steps, self.wall_s
         marks: deque[tuple[float, int, int]] = deque([(t0, self.env_steps, self.updates)], maxlen=11)
         try:
             while self.episode < target:
@@ -207,6 +209,8 @@ class LocalTrainer:
                 if self._stop:
                     raise KeyboardInterrupt
                 now = time.perf_counter()
+                self.wall_s = wall0 + (now - t0)
+                stats["wall_s"] = self.wall_s  # for time-to-quality curves (issue 13)
                 marks.append((now, self.env_steps, self.updates))
                 ta, sa, ua = marks[0]
                 dt = max(1e-9, now - ta)
@@ -268,6 +272,7 @@ class LocalTrainer:
         extra = {"episode": self.episode, "env_steps": self.env_steps, "actors": [self.actor.state_dict()],
                  "agent": {"corrector": self.actor.state.corrector_state(), "trusted": self.learner.learner.trusted()},
                  "driver": {"best_sr": self.best_sr, "last_eval": self.last_eval, "recent": list(self.recent),
+                            "wall_s": self.wall_s,
                             "corrected_steps": self.corrected_steps}}
         return self.learner.save_checkpoint(name or f"ckpt-{self.episode:06d}", extra, self.save_replay,
                                             prune=name is None)

@@ -7,7 +7,7 @@ import logging
 import threading
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from crar_common.replay.memory import ReplayBuffer, schema_kwargs
 from crar_common.training.learner_loop import LearnerService
@@ -37,6 +37,14 @@ class LearnerSettings(CommonSettings):
     max_updates: int | None = Field(None, ge=1)
     tensorboard_dir: Path | None = None
     torch_threads: int = Field(2, ge=1)
+    device: str = Field("cpu", description="CRAR_DEVICE: the learner's device, cpu, cuda or cuda:N")
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        from crar_common.training.learner import resolve_device
+
+        return str(resolve_device(v))  # ValueError -> "invalid settings: device: ..."
 
 
 def build_learner(s: LearnerSettings) -> LearnerService:
@@ -55,7 +63,7 @@ def build_learner(s: LearnerSettings) -> LearnerService:
     svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir,
                          board.publish_learner,
                          lambda name, info: board.index_checkpoint(name, info, s.checkpoint_dir), publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
-                         min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir)
+                         min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir, device=s.device)
     log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
              cfg.hash, redact_url(s.redis_url), s.checkpoint_dir)
     return svc
