@@ -284,6 +284,24 @@ def actor_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: Varian
                                 chunk_size=chunk_size))
 
 
+@app.command("alive")
+def alive_cmd(
+    path: Annotated[Path, typer.Argument(help="the process's CRAR_HEARTBEAT_FILE")],
+    max_age: Annotated[float, typer.Option(help="seconds since the last heartbeat")] = 120.0,
+) -> None:
+    """Container healthcheck: exit 0 when the heartbeat file is younger than --max-age, else 1."""
+    import time
+
+    try:
+        age = time.time() - path.stat().st_mtime
+    except FileNotFoundError:
+        typer.echo(f"no heartbeat yet at {path}", err=True)
+        raise typer.Exit(1) from None
+    if age > max_age:
+        typer.echo(f"last heartbeat {age:.0f} s ago (limit {max_age:.0f} s)", err=True)
+        raise typer.Exit(1)
+
+
 @app.command("learner")
 def learner_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: VariantOpt = None, seed: SeedOpt = None,
                 config_file: ConfigOpt = None,

@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -93,6 +94,8 @@ class CommonSettings(SettingsBase):
 
     redis_url: str = "redis://127.0.0.1:6379/0"
     redis_wait_s: float = Field(30.0, ge=0)  # how long to wait for Redis at start
+    heartbeat_file: Path | None = Field(None, description="CRAR_HEARTBEAT_FILE: touched at every status "
+                                                          "report, for container healthchecks (crar alive)")
 
     @field_validator("redis_url")
     @classmethod
@@ -149,3 +152,17 @@ def install_stop_handlers(stop) -> None:
 
     signal.signal(signal.SIGTERM, _handler)
     signal.signal(signal.SIGINT, _handler)
+
+
+def with_heartbeat(sink: Callable[[dict], None], path: Path | None) -> Callable[[dict], None]:
+    """``sink`` that first touches ``path`` (when set): the loop is alive even while Redis is away,
+    so a healthcheck on the file's age (``crar alive``) restarts only a process that stopped."""
+    if path is None:
+        return sink
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def beat(status: dict) -> None:
+        path.touch()
+        sink(status)
+
+    return beat

@@ -120,6 +120,13 @@ def test_correction_fires_on_high_risk_and_k_eta_counts_the_policys_own_agreemen
     naive = CRARAgent(dataclasses.replace(agent.params, policy=ConstKernel([1.0, 1.0])))
     r = naive.act(naive.observe(at_rest(wall_scan(0.3))), a_n=a_star_n)
     assert r.corrected and not r.gate.agreed and naive.corrector.k_eta == 0
+    # warm-up (the action is the uniform one given, the net untrained): a policy whose own action
+    # is a* agrees, and the agreement is reported but not counted
+    warm = CRARAgent(dataclasses.replace(agent.params, policy=ConstKernel(a_star_n)))
+    r = warm.act(warm.observe(at_rest(wall_scan(0.3))), a_n=np.array([0.3, -0.7], np.float32))
+    assert r.corrected and r.gate.agreed and warm.corrector.k_eta == 0
+    r = warm.act(warm.observe(at_rest(wall_scan(0.3))))  # the policy itself acts: counted
+    assert r.corrected and r.gate.agreed and warm.corrector.k_eta == 1
     # a free scan does not trigger
     assert not agent.act(agent.observe(at_rest(np.full(180, 3.5, np.float32)))).corrected
 

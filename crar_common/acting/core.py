@@ -148,7 +148,7 @@ def decide_batch(params: ActingParams, states: Sequence[RobotState], observation
     flags = [bool(correct)] * n if isinstance(correct, bool | np.bool_) else [bool(c) for c in correct]
     gated = [flags[i] and states[i].correction and not states[i].switched_off for i in range(n)]
     # the noise-free policy action of every robot that proposes with it or may be corrected
-    # (eq. 14 compares a* with it, also during warm-up)
+    # (eq. 14 compares a* with it; during warm-up, a_n given, the test is reported, not counted)
     run = [i for i in range(n) if given[i] is None or gated[i]]
     pol = params.policy(np.stack([observations[i].obs for i in run])) if run else None
     clean = {i: pol[k] for k, i in enumerate(run)}
@@ -164,14 +164,15 @@ def decide_batch(params: ActingParams, states: Sequence[RobotState], observation
         proposed[i] = a
     out, new = [], []
     for i in range(n):
-        res, st = _decide_one(params, states[i], observations[i], proposed[i], clean.get(i), flags[i])
+        res, st = _decide_one(params, states[i], observations[i], proposed[i], clean.get(i), flags[i],
+                              count=given[i] is None)
         out.append(res)
         new.append(st)
     return out, new
 
 
 def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.ndarray,
-                a_clean: np.ndarray | None, correct: bool) -> tuple[ActResult, RobotState]:
+                a_clean: np.ndarray | None, correct: bool, count: bool = True) -> tuple[ActResult, RobotState]:
     cfg, r = params.cfg, params.cfg.env.robot
     v = float((a_n[0] + 1.0) * 0.5 * r.v_max)
     omega = float(a_n[1] * r.omega_max)
@@ -183,7 +184,7 @@ def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.nd
         ref = a_n if a_clean is None else a_clean
         gate = corrector.decide(o.risk_now, o.predicted, trusted, o.scan, o.goal_bearing, v, omega,
                                 st.v_prev, st.omega_prev, v_policy=float((ref[0] + 1.0) * 0.5 * r.v_max),
-                                omega_policy=float(ref[1] * r.omega_max))
+                                omega_policy=float(ref[1] * r.omega_max), count=count)
         counters = {"k_eta": corrector.k_eta, "switched_off": corrector.switched_off,
                     "n_activations": corrector.n_activations}
     corrected = gate is not None and gate.activated

@@ -115,7 +115,7 @@ class RiskCorrector:
     def decide(self, risk_now: float, predicted: Sequence[float], trusted: Sequence[bool],
                scan: np.ndarray, goal_bearing: float, v: float, omega: float,
                v_prev: float, omega_prev: float, v_policy: float | None = None,
-               omega_policy: float | None = None) -> GateResult:
+               omega_policy: float | None = None, count: bool = True) -> GateResult:
         """One step of Algorithm 1.
 
         risk_now: normalised real risk at t, [0, 1].
@@ -126,6 +126,9 @@ class RiskCorrector:
         v_prev, omega_prev: the action executed at t-1 (eq. 16-17).
         v_policy, omega_policy: the policy's noise-free action, the one eq. (14) compares with
         a* (default: v, omega).
+        count: False leaves k_eta as it is (eq. 14 is still evaluated and reported): the warm-up
+        steps, whose actions are uniform random and whose "policy" has not been trained, say
+        nothing about "the learning degree of the robot's strategy" (Sec. III-C).
         """
         cfg = self.cfg
         sigma = self.would_activate(risk_now, predicted, trusted)
@@ -146,7 +149,9 @@ class RiskCorrector:
         v_ref = v if v_policy is None else v_policy
         omega_ref = omega if omega_policy is None else omega_policy
         agreed = abs(omega_star - omega_ref) <= cfg.k_omega and abs(v_star - v_ref) <= cfg.k_nu  # eq. (14)
-        if agreed:
+        if not count:
+            pass
+        elif agreed:
             self.k_eta += 1  # Algorithm 1
         elif cfg.k_eta_mode == "consecutive":
             self.k_eta = 0  # eq. (14)'s "otherwise"

@@ -265,9 +265,12 @@ class ActorWorker:
         acc, s = self._episode_acc, self.stats
         acc["return"] += reward
         acc["steps"] += 1
-        if res.corrected:  # eq. (14)'s test on every activation: |v* - v|, |omega* - omega|, agreed
-            g = res.gate
+        if res.corrected:
             acc["corrected"] += 1
+        if res.corrected and self.warmup:  # reported, not counted (RiskCorrector.decide's count)
+            acc["warmup_activations"] = acc.get("warmup_activations", 0) + 1
+        elif res.corrected:  # eq. (14)'s test on every counted activation: |v* - v|, |omega* - omega|
+            g = res.gate
             acc["gap_v"].append(round(abs(g.v_star - g.v_policy), 4))
             acc["gap_w"].append(round(abs(g.omega_star - g.omega_policy), 4))
             acc["agreed"].append(int(g.agreed))
@@ -288,6 +291,7 @@ class ActorWorker:
                 # one entry per activation, in order (for calibrating eq. 14 from metrics.jsonl)
                 "activations": {"agreed": acc["agreed"], "gap_v": acc["gap_v"], "gap_omega": acc["gap_w"],
                                 "min_range": acc["min_range"]},
+                "warmup_activations": acc.get("warmup_activations", 0),
                 "env_steps": s.env_steps}
 
     def end_episode(self) -> None:

@@ -21,6 +21,7 @@ from services.settings import (
     install_stop_handlers,
     redact_url,
     setup_logging,
+    with_heartbeat,
 )
 
 log = logging.getLogger("crar.actor")
@@ -53,7 +54,8 @@ def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
     board = StatusBoard(client, keys)
     actor_id = s.actor_id
     worker = ActorWorker(cfg, actor_id, writer, weights,
-                         lambda st: board.publish_actor(actor_id, st, s.heartbeat_ttl_s), chunk_size=s.chunk_size,
+                         with_heartbeat(lambda st: board.publish_actor(actor_id, st, s.heartbeat_ttl_s), s.heartbeat_file),
+                         chunk_size=s.chunk_size,
                          pull_every=s.pull_every, progress=board.learner_progress, max_ahead=s.max_ahead)
     log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,
              redact_url(s.redis_url))

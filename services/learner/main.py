@@ -24,6 +24,7 @@ from services.settings import (
     install_stop_handlers,
     redact_url,
     setup_logging,
+    with_heartbeat,
 )
 
 log = logging.getLogger("crar.learner")
@@ -61,7 +62,7 @@ def build_learner(s: LearnerSettings) -> LearnerService:
                                heldout_every=heldout_every(cfg), layout=ChunkLayout.for_config(cfg), schema=schema)
     board = StatusBoard(client, keys)
     svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir,
-                         board.publish_learner,
+                         with_heartbeat(board.publish_learner, s.heartbeat_file),
                          lambda name, info: board.index_checkpoint(name, info, s.checkpoint_dir), publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
                          min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir, device=s.device)
     log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
