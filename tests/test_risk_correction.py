@@ -270,11 +270,11 @@ def test_gate_is_monotone_in_risk_and_trust():
 
 
 def test_k_eta_counts_agreements_as_algorithm_1_and_switches_off():
-    """Algorithm 1 (default): every agreeing activation adds one, a disagreeing one changes
+    """Algorithm 1 ("cumulative"): every agreeing activation adds one, a disagreeing one changes
     nothing; eq. (14)'s reading ("consecutive") resets instead."""
     args = dict(predicted=(0.0, 0.0, 0.0), trusted=(False, False, False), scan=empty_scan(),
                 goal_bearing=0.0, v_prev=1.0, omega_prev=0.0)
-    gate = RiskCorrector(dataclasses.replace(CFG, k_eta_max=3))
+    gate = RiskCorrector(dataclasses.replace(CFG, k_eta_max=3, k_eta_mode="cumulative"))
     # a* = (1.05, 0.0); the policy's (1.0, 0.1) is within k_nu = k_omega = 0.2 -> agree
     for expected in (1, 2):
         r = gate.decide(0.9, v=1.0, omega=0.1, **args)
@@ -294,6 +294,22 @@ def test_k_eta_counts_agreements_as_algorithm_1_and_switches_off():
         assert not r.activated and r.k_eta == 4 and r.switched_off and (r.v, r.omega) == (0.0, 2.0)
     cons = RiskCorrector(dataclasses.replace(CFG, k_eta_max=3, k_eta_mode="consecutive"))
     assert [cons.decide(0.9, v=v, omega=0.0, **args).k_eta for v in (1.05, 1.05, 0.5, 1.05)] == [1, 2, 0, 1]
+
+
+def test_k_eta_episodes_mode_counts_one_agreement_per_episode():
+    """The default: Algorithm 1's count, at most once per episode (a burst of agreements at one
+    obstacle is one piece of evidence); the switch-off rule of eq. (13) is unchanged."""
+    assert CFG.k_eta_mode == "episodes"
+    args = dict(predicted=(0.0, 0.0, 0.0), trusted=(False, False, False), scan=empty_scan(),
+                goal_bearing=0.0, v_prev=1.0, omega_prev=0.0)
+    gate = RiskCorrector(dataclasses.replace(CFG, k_eta_max=1))
+    # a* = (1.05, 0.0) and the policy proposes it: every call agrees
+    assert [gate.decide(0.9, v=1.05, omega=0.0, **args).k_eta for _ in range(5)] == [1, 1, 1, 1, 1]
+    gate.new_episode()
+    r = gate.decide(0.9, v=0.5, omega=1.0, **args)  # a disagreement first: nothing counted
+    assert r.activated and not r.agreed and r.k_eta == 1 and not r.switched_off
+    r = gate.decide(0.9, v=1.05, omega=0.0, **args)  # the episode's first agreement: 2 > [k_eta]
+    assert r.agreed and r.k_eta == 2 and r.switched_off
 
 
 def test_eq14_compares_a_star_with_the_noise_free_action():

@@ -45,7 +45,18 @@ def load(run: Path) -> list[dict]:
     return [eps[k] for k in sorted(eps)]
 
 
-def report(out: Path, k_nu: float, k_omega: float, candidates: list[int]) -> None:
+def count(e: dict, k_nu: float, k_omega: float, mode: str) -> int:
+    """What one episode adds to k_eta under ``mode`` (RiskConfig.k_eta_mode; "consecutive" is
+    reported as "cumulative"). Activations during warm-up are not counted (RiskCorrector.decide);
+    logs written before that rule carry them, so episodes without learner updates are skipped."""
+    if e.get("updates", 1) == 0:
+        return 0
+    a = e["activations"]
+    n = sum((gv <= k_nu) and (gw <= k_omega) for gv, gw in zip(a["gap_v"], a["gap_omega"], strict=True))
+    return min(n, 1) if mode == "episodes" else n
+
+
+def report(out: Path, k_nu: float, k_omega: float, candidates: list[int], mode: str = "episodes") -> None:
     runs = {p.name: load(p) for p in sorted(out.glob("crar-s*")) if (p / "metrics.jsonl").exists()}
     gv = np.concatenate([np.asarray(e["activations"]["gap_v"], float) for eps in runs.values() for e in eps] or [[]])
     gw = np.concatenate([np.asarray(e["activations"]["gap_omega"], float) for eps in runs.values() for e in eps]
@@ -55,8 +66,7 @@ def report(out: Path, k_nu: float, k_omega: float, candidates: list[int]) -> Non
     print("|v* - v| quantiles", dict(zip(qs, np.round(np.percentile(gv, qs), 3).tolist(), strict=True)))
     print("|w* - w| quantiles", dict(zip(qs, np.round(np.percentile(gw, qs), 3).tolist(), strict=True)))
     for name, eps in runs.items():
-        agree = np.array([sum((a <= k_nu) and (b <= k_omega) for a, b in zip(e["activations"]["gap_v"],
-                          e["activations"]["gap_omega"], strict=True)) for e in eps])
+        agree = np.array([count(e, k_nu, k_omega, mode) for e in eps])
         acts = np.array([len(e["activations"]["gap_v"]) for e in eps])
         cum = np.cumsum(agree)
         print(f"{name}: {len(eps)} episodes; activations per 25 episodes "
@@ -67,6 +77,24 @@ def report(out: Path, k_nu: float, k_omega: float, candidates: list[int]) -> Non
             print(f"  [k_eta] = {k}: switched off at episode {off}")
 
 
+def grid(out: Path, mode: str, lo: int, hi: int) -> None:
+    """Every (k_nu, k_omega, [k_eta]) on a grid that switches every run off within [lo, hi]."""
+    runs = [load(p) for p in sorted(out.glob("crar-s*")) if (p / "metrics.jsonl").exists()]
+    tol = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0)
+    hits = []
+    for k_nu in tol:
+        for k_omega in tol:
+            cums = [np.cumsum([count(e, k_nu, k_omega, mode) for e in eps]) for eps in runs]
+            for k in range(1, 200):
+                offs = [int(np.argmax(c > k)) + 1 if (c > k).any() else None for c in cums]
+                if all(o is not None and lo <= o <= hi for o in offs):
+                    hits.append((k_nu, k_omega, k, offs))
+    print(f"mode {mode}: {len(hits)} of {len(tol) ** 2 * 199} (k_nu, k_omega, [k_eta]) switch all {len(runs)} runs "
+          f"off within episodes {lo}-{hi}")
+    for h in hits:
+        print(f"  k_nu {h[0]}, k_omega {h[1]}, [k_eta] {h[2]}: {h[3]}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("what", choices=["train", "report"])
@@ -75,12 +103,17 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/calib"))
     ap.add_argument("--k-nu", type=float, default=0.2)
     ap.add_argument("--k-omega", type=float, default=0.2)
-    ap.add_argument("--candidates", type=int, nargs="*", default=[10, 20, 30, 50, 75, 100, 150, 200])
+    ap.add_argument("--candidates", type=int, nargs="*", default=[2, 3, 4, 5, 6, 8, 10, 17, 30])
+    ap.add_argument("--mode", choices=["episodes", "cumulative"], default="episodes",
+                    help="how k_eta counts (RiskConfig.k_eta_mode)")
+    ap.add_argument("--window", type=int, nargs=2, default=[60, 150],
+                    help="episodes within which every run should switch off (Sec. V-B-1: about 100)")
     a = ap.parse_args()
     if a.what == "train":
         train(a.seeds, a.episodes, a.out)
     else:
-        report(a.out, a.k_nu, a.k_omega, a.candidates)
+        report(a.out, a.k_nu, a.k_omega, a.candidates, a.mode)
+        grid(a.out, a.mode, *a.window)
 
 
 if __name__ == "__main__":

@@ -48,12 +48,13 @@ class RobotState:
     k_eta: int = 0  # eq. (13)-(14)
     switched_off: bool = False  # eq. (13): k_eta passed [k_eta], pi = pi* for good
     n_activations: int = 0  # corrections so far
+    episode_counted: bool = False  # k_eta_mode "episodes": an agreement of this episode counted
     correction: bool = True  # the Risk Correction module may fire for this robot
 
     def new_episode(self, rearm: bool = False) -> RobotState:
         """Empty stack, zero previous action and streak. The corrector's counters carry over
         (training: the gate learns across episodes); ``rearm`` zeroes k_eta (a deployed robot)."""
-        s = replace(self, scans=(), v_prev=0.0, omega_prev=0.0, risk_streak=0)
+        s = replace(self, scans=(), v_prev=0.0, omega_prev=0.0, risk_streak=0, episode_counted=False)
         return replace(s, k_eta=0, switched_off=False) if rearm else s
 
     def with_scans(self, scans: np.ndarray, params: ActingParams) -> RobotState:
@@ -64,6 +65,7 @@ class RobotState:
         """A RiskCorrector holding this state's counters (a copy: deciding on it changes nothing here)."""
         c = RiskCorrector(params.cfg.risk, enabled=self.correction)
         c.k_eta, c.switched_off, c.n_activations = self.k_eta, self.switched_off, self.n_activations
+        c.episode_counted = self.episode_counted
         return c
 
     def corrector_state(self) -> dict:
@@ -186,7 +188,7 @@ def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.nd
                                 st.v_prev, st.omega_prev, v_policy=float((ref[0] + 1.0) * 0.5 * r.v_max),
                                 omega_policy=float(ref[1] * r.omega_max), count=count)
         counters = {"k_eta": corrector.k_eta, "switched_off": corrector.switched_off,
-                    "n_activations": corrector.n_activations}
+                    "n_activations": corrector.n_activations, "episode_counted": corrector.episode_counted}
     corrected = gate is not None and gate.activated
     action = np.array([gate.v, gate.omega] if corrected else [v, omega], dtype=np.float32)
     penalty, sigma, streak = 0.0, 0, st.risk_streak

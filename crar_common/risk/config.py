@@ -126,13 +126,17 @@ class RiskConfig:
     k_omega: float = 0.2
     # chosen: eq. (14) k_nu, 10 % of v_max.
     k_nu: float = 0.2
-    # chosen: eq. (13) [k_eta]: agreeing activations before the correction is switched off for
-    # good. Calibrated so the switch-off lands near episode 100 (Sec. V-B-1): 17 switched it off
-    # at episode 96 in both calibration runs (docs/DECISIONS.md, tools/calibrate_k_eta.py).
-    k_eta_max: int = 17
-    # Algorithm 1 counts k_eta up on every agreeing activation and has no reset branch
-    # ("cumulative", the default); eq. (14)'s "k_eta = 0 otherwise" is kept as "consecutive".
-    k_eta_mode: str = "cumulative"
+    # chosen: eq. (13) [k_eta]: counted agreements before the correction is switched off for
+    # good. Calibrated so the switch-off lands near episode 100 (Sec. V-B-1): with "episodes" and
+    # 4, three CRAR runs switched it off at episodes 57 / 108 / 126 (docs/DECISIONS.md,
+    # tools/calibrate_k_eta.py).
+    k_eta_max: int = 4
+    # Algorithm 1 counts k_eta up on an agreeing activation and has no reset branch. "cumulative":
+    # every agreeing activation; "episodes" (chosen default): at most one per episode, so the
+    # dozens of agreements of one episode spent lingering at one obstacle count as one piece of
+    # evidence (no (k_nu, k_omega, [k_eta]) put three runs' switch-off in episodes 60-150 with
+    # "cumulative": docs/DECISIONS.md); "consecutive": eq. (14)'s "k_eta = 0 otherwise".
+    k_eta_mode: str = "episodes"
     # chosen: [k_risk] on risk' in [0, 1] (Algorithm 1). With risk_max = 5, risk' crosses 0.3
     # at min(l) ~ 0.40 m for a wall ahead (0.2 m clearance, one step at v_max), ~0.35 m for a
     # lone pedestrian, ~0.5 m in a corridor; without anything under l_crit risk' <= 0.4 and in
@@ -148,8 +152,9 @@ class RiskConfig:
             raise ValueError("omega_from must be 'ring1' or 'path'")
         if self.omega_per not in ("step", "second"):
             raise ValueError("omega_per must be 'step' (theta_bar * dj / dt) or 'second' (theta_bar * dj)")
-        if self.k_eta_mode not in ("cumulative", "consecutive"):
-            raise ValueError("k_eta_mode must be 'cumulative' (Algorithm 1) or 'consecutive' (eq. 14)")
+        if self.k_eta_mode not in ("episodes", "cumulative", "consecutive"):
+            raise ValueError("k_eta_mode must be 'episodes' (Algorithm 1, once per episode), 'cumulative' "
+                             "(Algorithm 1) or 'consecutive' (eq. 14)")
         if not 0.0 < self.k_crit <= 1.0:
             raise ValueError("k_crit must be in (0, 1]")
         if not self.l_min <= self.l_leng_floor < self.l_crit:

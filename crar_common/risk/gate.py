@@ -100,6 +100,11 @@ class RiskCorrector:
         self.k_eta = 0
         self.switched_off = False
         self.n_activations = 0  # activations since construction (for status / logs)
+        self.episode_counted = False  # "episodes" mode: this episode's agreement is counted
+
+    def new_episode(self) -> None:
+        """Start of an episode: the "episodes" mode may count one agreement again."""
+        self.episode_counted = False
 
     def active(self) -> bool:
         """Whether Algorithm 1 may still fire (k_eta <= [k_eta], eq. 13)."""
@@ -151,6 +156,10 @@ class RiskCorrector:
         agreed = abs(omega_star - omega_ref) <= cfg.k_omega and abs(v_star - v_ref) <= cfg.k_nu  # eq. (14)
         if not count:
             pass
+        elif agreed and cfg.k_eta_mode == "episodes":
+            if not self.episode_counted:  # Algorithm 1, once per episode
+                self.k_eta += 1
+                self.episode_counted = True
         elif agreed:
             self.k_eta += 1  # Algorithm 1
         elif cfg.k_eta_mode == "consecutive":
