@@ -157,7 +157,7 @@ def train_cmd(
     try:
         device = str(resolve_device(device))
     except ValueError as e:
-        raise typer.BadParameter(str(e), param_hint="--device") from e
+        _fail(f"--device: {e}")
     run_dir = run_dir or Path("runs") / f"{variant}-s{seed}"
     from crar_common.training.dirlock import DirLockedError
     from crar_common.training.local import RunExistsError

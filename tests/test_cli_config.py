@@ -54,6 +54,8 @@ def _crar(*args: str, timeout: float = 120):
     (("risk-map", "--policy", "bogus"), "unknown policy 'bogus'"),
     (("eval", "--policy", "runs/no/such/run", "--episodes", "1"), "no such path"),
     (("api", "--checkpoint", "/nonexistent"), "no such path"),
+    (("train", "--device", "tpu", "--episodes", "1"), "unknown device 'tpu': use cpu, cuda or cuda:N"),
+    (("train", "--device", "mps", "--episodes", "1"), "the learner runs on cpu or cuda"),
 ])
 def test_bad_arguments_get_one_line_and_exit_2(args, msg):
     """Issue 15: what is wrong and what is valid, exit code 2, no traceback."""
@@ -90,3 +92,24 @@ def test_eval_outputs_are_named_after_the_run(tmp_path):
         names |= {p.name for p in (tmp_path / "runs" / "eval").glob("*.json")}
     assert len(names) == 2 and all(n.endswith("_test1_s0.json") for n in names)
     assert any("crar-s0" in n for n in names) and any("td3-s0" in n for n in names)
+
+
+def test_learner_device_from_flag_or_environment(monkeypatch):
+    """Issue 13: --device / CRAR_DEVICE put the learner on a device; no silent CPU fallback."""
+    import torch
+
+    from crar_common.run_config import make_config
+    from crar_common.training.learner import CRARLearner, resolve_device
+
+    monkeypatch.delenv("CRAR_DEVICE", raising=False)
+    assert resolve_device(None) == torch.device("cpu")
+    monkeypatch.setenv("CRAR_DEVICE", "cpu")
+    assert CRARLearner(make_config("crar")).device == torch.device("cpu")
+    with pytest.raises(ValueError, match="unknown device"):
+        resolve_device("gpu0")
+    if not torch.cuda.is_available():
+        monkeypatch.setenv("CRAR_DEVICE", "cuda")
+        with pytest.raises(ValueError, match="no CUDA GPU"):
+            resolve_device(None)
+        r = _crar("train", "--device", "cuda", "--episodes", "1")
+        assert r.returncode == 2 and "no CUDA GPU" in r.stderr and "Traceback" not in r.stderr, r.stderr
