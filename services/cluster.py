@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from urllib.parse import urlparse
 
 
 def _free_port() -> int:
@@ -53,21 +54,41 @@ def summary(url: str, run_id: str) -> dict:
             "episodes": sum(a.get("episodes", 0) for a in actors.values())}
 
 
+def redis_to_start(url: str, explicit: bool, free_port) -> tuple[int, str | None]:
+    """(port, password) of the redis-server to start when nothing answers at ``url``: the URL's own
+    port and password when the user gave it (``--redis-url`` / ``CRAR_REDIS_URL``), a free port
+    when not. A URL for another host is an error: a Redis there cannot be started from here."""
+    u = urlparse(url)
+    if not explicit:
+        return free_port(), None
+    if u.hostname not in ("127.0.0.1", "localhost", "::1"):
+        raise ValueError(f"no Redis answers at {u.hostname}:{u.port or 6379}, and one can only be started "
+                         "on this machine (127.0.0.1)")
+    return u.port or 6379, u.password
+
+
 def run_cluster(n_actors: int, redis_url: str | None, run_id: str | None, variant: str | None, seed: int | None,
                 run_dir: Path, duration: float | None) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
-    url = redis_url or os.environ.get("CRAR_REDIS_URL", "redis://127.0.0.1:6379/0")
+    explicit = redis_url or os.environ.get("CRAR_REDIS_URL")
+    url = explicit or "redis://127.0.0.1:6379/0"
     redis_proc = None
     if not _reachable(url):
         if shutil.which("redis-server") is None:
             print(f"crar cluster: no Redis at {url} and no redis-server binary to start one", file=sys.stderr)
             return 2
-        port = _free_port()
+        try:
+            port, password = redis_to_start(url, bool(explicit), _free_port)
+        except ValueError as e:
+            print(f"crar cluster: {e}", file=sys.stderr)
+            return 2
         (run_dir / "redis").mkdir(exist_ok=True)
         redis_proc = subprocess.Popen(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--dir",
-                                       str(run_dir / "redis"), "--appendonly", "yes", "--save", ""],
+                                       str(run_dir / "redis"), "--appendonly", "yes", "--save", "",
+                                       *(["--requirepass", password] if password else [])],
                                       stdout=subprocess.DEVNULL)
-        url = f"redis://127.0.0.1:{port}/0"
+        if not explicit:
+            url = f"redis://127.0.0.1:{port}/0"
         for _ in range(100):
             if _reachable(url):
                 break

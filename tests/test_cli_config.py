@@ -113,3 +113,41 @@ def test_learner_device_from_flag_or_environment(monkeypatch):
             resolve_device(None)
         r = _crar("train", "--device", "cuda", "--episodes", "1")
         assert r.returncode == 2 and "no CUDA GPU" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_cluster_starts_redis_on_the_port_it_was_given(tmp_path):
+    """Issue 15: `crar cluster --redis-url redis://127.0.0.1:PORT/0` with nothing there starts its
+    redis-server on PORT (with the URL's password), not on a random port."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import redis
+
+    from services.cluster import redis_to_start
+    from tests.redis_server import free_port
+
+    assert redis_to_start("redis://:pw@127.0.0.1:7001/0", True, lambda: 1) == (7001, "pw")
+    assert redis_to_start("redis://127.0.0.1:7001/0", False, lambda: 5555) == (5555, None)
+    with pytest.raises(ValueError, match="only be started"):
+        redis_to_start("redis://redis.example:6379/0", True, lambda: 1)
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "cluster", "--actors", "1", "--duration", "15",
+                             "--redis-url", f"redis://:secret@127.0.0.1:{port}/0", "--run-dir", str(tmp_path)],
+                            cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        client = redis.Redis(host="127.0.0.1", port=port, password="secret", socket_timeout=1)
+        deadline, answered = time.time() + 30, False
+        while time.time() < deadline and not answered:
+            try:
+                answered = client.ping()
+            except redis.RedisError:
+                time.sleep(0.3)
+        assert answered, f"no redis-server on port {port}"
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 0, out[-2000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
