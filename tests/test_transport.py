@@ -235,3 +235,36 @@ def test_two_actors_with_one_id_lose_nothing_and_are_reported(redis_client, capl
     new.add_batch(make_batch(5, 5))
     new.flush()
     assert restart.poll() == 10 and restart.id_collisions == 0 and restart.duplicates == 0
+
+
+def test_rows_lost_between_chunks_are_counted_in_memory():
+    """Issue 17: a gap in one actor process's row sequence is counted, not silent."""
+    r = InMemoryReplay(1000, HASH)
+    for k in range(4):
+        r.add_batch(make_batch(5, 5 * k))
+    r._queued.rotate(-1)
+    r._queued.popleft()  # the second chunk (rows 5-9) is lost on the way
+    r._queued.rotate(1)
+    assert r.poll() == 15 and r.missing_rows == 5 and r.duplicates == 0
+    state = r.state_dict()
+    back = InMemoryReplay(1000, HASH)
+    back.load_state_dict(state)
+    assert back.missing_rows == 5 and back.next_seq == {(0, 0): 20}
+
+
+def test_stream_trimmed_past_unread_data_is_counted(redis_client):
+    """Issue 17: the stream's MAXLEN trims what a slow learner had not read; the learner sees the
+    jump in the actor's sequence and counts every missing row."""
+    keys = Keys("trim")
+    w = RedisReplayWriter(redis_client, keys, HASH, actor_id=4, capacity=10, chunk_size=1)  # MAXLEN ~ 10
+    s = RedisReplaySource(redis_client, keys, 1000, HASH)
+    w.add_batch(make_batch(1, 0))
+    w.flush()
+    assert s.poll() == 1
+    for k in range(1, 401):
+        w.add_batch(make_batch(1, k))
+        w.flush()
+    kept = redis_client.xlen(keys.replay)
+    assert kept < 400  # trimmed (approximately: whole stream nodes)
+    got = s.poll()
+    assert got == kept and s.missing_rows == 400 - kept

@@ -5,7 +5,10 @@
     python tools/learner_speed_compare.py report --out runs/speed
 
 "before" is the learner as it was: fp32 networks, Adam foreach, one predictor step per update
-(``TD3Config.bf16 = False``, ``PredictorConfig.update_every = 1``); "now" is the default config.
+(``TD3Config.bf16 = False``, ``PredictorConfig.update_every = 1``); "now" is the default config
+(bf16, fused Adam, a predictor step every update); "pred4" adds a predictor step every 4th update
+only. Every run here gates the correction as the first pair did (cumulative, [k_eta] 17, counted
+in warm-up), so the runs differ in the learner only.
 Both are CRAR through the local wiring (the engine's ActorWorker + LearnerService), the same seed,
 so they see the same training episodes. Runs checkpoint every 25 episodes, keep every
 checkpoint, and resume when started again. ``eval`` scores the checkpoints every ``--every``
@@ -27,10 +30,14 @@ def config(which: str, seed: int, episodes: int):
     from crar_common.run_config import make_config
 
     cfg = make_config("crar", seed=seed, episodes=episodes, checkpoint_every=25, keep_last=10_000, torch_threads=1)
+    td3, pred = cfg.td3, cfg.predictor
     if which == "before":
-        cfg = dataclasses.replace(cfg, td3=dataclasses.replace(cfg.td3, bf16=False),
-                                  predictor=dataclasses.replace(cfg.predictor, update_every=1))
-    return cfg
+        td3, pred = dataclasses.replace(td3, bf16=False), dataclasses.replace(pred, update_every=1)
+    elif which == "pred4":  # every lever: bf16, fused Adam and a predictor step every 4th update
+        td3, pred = dataclasses.replace(td3, bf16=True), dataclasses.replace(pred, update_every=4)
+    # the k_eta gate as it was when the first pair ran, so every run here gates alike
+    risk = dataclasses.replace(cfg.risk, k_eta_mode="cumulative", k_eta_max=17)
+    return dataclasses.replace(cfg, td3=td3, predictor=pred, risk=risk)
 
 
 def train(which: list[str], seed: int, episodes: int, out: Path) -> None:
@@ -112,7 +119,7 @@ def report(out: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=["train", "eval", "report"])
-    ap.add_argument("--which", nargs="+", choices=["before", "now"], default=["before", "now"])
+    ap.add_argument("--which", nargs="+", choices=["before", "now", "pred4"], default=["before", "now"])
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--every", type=int, default=50)

@@ -137,10 +137,11 @@ class PredictorConfig:
     heldout_size: int = 2048
     # chosen: learner updates between held-out evaluations (cheap: one forward of heldout_size)
     eval_every: int = 250
-    # chosen (issue 13): one predictor step every update_every-th learner update. Eq. (4) is a
-    #  supervised fit of a 35k-parameter net; a quarter of the steps still sees each labelled row
-    #  many times, and the curriculum holds (docs/DECISIONS.md "Learner speed")
-    update_every: int = 4
+    # chosen (issue 13): one predictor step every update_every-th learner update. 4 halves a learner
+    #  update, but the one run that used it (seed 2) lost test env 1 SR mid-training (0.71 -> 0.01
+    #  at episode 150) where the run with 1 did not (docs/DECISIONS.md "Learner speed"), so eq. (4)
+    #  keeps one step per update until more seeds say otherwise
+    update_every: int = 1
 
     def __post_init__(self) -> None:
         for name in ("conv_channels", "robot_fc", "mse_thresholds"):

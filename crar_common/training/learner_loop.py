@@ -169,6 +169,7 @@ class LearnerService:
                 "bad_messages": getattr(self.source, "bad", 0), "offset": self.source.offset,
                 "duplicates": getattr(self.source, "duplicates", 0),  # resends skipped
                 "id_collisions": getattr(self.source, "id_collisions", 0),  # two live actors with one id
+                "missing_rows": getattr(self.source, "missing_rows", 0),  # gaps in an actor's sequence
                 "env_steps": self.received}
 
     def _report(self, force: bool = False) -> None:

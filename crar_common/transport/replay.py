@@ -57,6 +57,10 @@ class ReplayIngest:
         self.duplicates = 0  # resends skipped (same actor process, sequence already seen)
         self.id_collisions = 0  # chunks from two live processes that share one actor id
         self.last_seq: dict[tuple[int, int], int] = {}  # (actor id, incarnation) -> last sequence
+        # (actor id, incarnation) -> the row index its next chunk should start at; a later start
+        # means rows were lost between (a stream trimmed past unread data, a dropped message)
+        self.next_seq: dict[tuple[int, int], int] = {}
+        self.missing_rows = 0
         self._last_inc: dict[int, int] = {}  # actor id -> incarnation of its latest chunk
         self.new_versions: list[int] = []  # weights version of each chunk since the consumer last took them
 
@@ -81,7 +85,14 @@ class ReplayIngest:
                           "give each actor its own CRAR_ACTOR_ID or leave it unset", chunk.actor_id, prev,
                           chunk.incarnation)
         self._last_inc[chunk.actor_id] = chunk.incarnation
+        expected = self.next_seq.get(key)
+        if expected is not None and chunk.seq > expected:
+            self.missing_rows += chunk.seq - expected
+            log.warning("actor %d (incarnation %x): rows %d-%d never arrived (%d missing in all): the "
+                        "stream was trimmed past unread data or a message was lost", chunk.actor_id,
+                        chunk.incarnation, expected, chunk.seq - 1, self.missing_rows)
         self.last_seq[key] = chunk.seq
+        self.next_seq[key] = chunk.seq + len(chunk)
         if self.heldout is not None:
             held = (chunk.seq + np.arange(len(chunk))) % self.heldout_every == 0
             if held.any():
@@ -110,6 +121,9 @@ class ReplayIngest:
             out[f"{prefix}.ptr"] = np.array([buf.ptr, buf.size, buf.total_added])
         rows = sorted((a, i, q) for (a, i), q in self.last_seq.items())
         out["ingest.last_seq"] = np.array(rows, np.uint64).reshape(-1, 3)
+        rows = sorted((a, i, q) for (a, i), q in self.next_seq.items())
+        out["ingest.next_seq"] = np.array(rows, np.uint64).reshape(-1, 3)
+        out["ingest.missing_rows"] = np.array([self.missing_rows], np.int64)
         return out
 
     def load_state_dict(self, z) -> None:
@@ -123,6 +137,9 @@ class ReplayIngest:
             buf.ptr, buf.size, buf.total_added = ptr, size, total
         if "ingest.last_seq" in z:
             self.last_seq = {(int(a), int(i)): int(q) for a, i, q in z["ingest.last_seq"]}
+        if "ingest.next_seq" in z:
+            self.next_seq = {(int(a), int(i)): int(q) for a, i, q in z["ingest.next_seq"]}
+            self.missing_rows = int(z["ingest.missing_rows"][0])
 
 
 class InMemoryReplay(ReplayIngest):
