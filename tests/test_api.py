@@ -8,6 +8,7 @@ import json
 import shutil
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -218,3 +219,19 @@ def test_not_ready_until_a_checkpoint_appears_and_robots_expire(run_dir, tmp_pat
         assert robots["tracked"] == 0 and robots["expired"] == 1
 
 
+
+
+def test_only_listed_checkpoints_can_be_activated_or_downloaded():
+    """Issue 17: with --checkpoint models/crar-s0, /checkpoints lists that one; its sibling models
+    (td3-s0, ddpg-s0) are neither activatable nor downloadable."""
+    root = Path(__file__).resolve().parents[1] / "models"
+    with LiveServer(checkpoint=root / "crar-s0", api_token=TOKEN) as srv:
+        c = srv.client
+        listed = [x["id"] for x in c.get("/checkpoints").json()["checkpoints"]]
+        assert listed == ["crar-s0"]
+        for sibling in ("td3-s0", "ddpg-s0"):
+            assert c.get(f"/checkpoints/{sibling}").status_code == 404
+            assert c.get(f"/checkpoints/{sibling}/weights", headers=AUTH).status_code == 404
+            assert c.post(f"/checkpoints/{sibling}/activate", headers=AUTH).status_code == 404
+        assert c.post("/checkpoints/crar-s0/activate", headers=AUTH).status_code == 200
+        assert c.get("/checkpoints/crar-s0/weights", headers=AUTH).status_code == 200

@@ -269,12 +269,9 @@ def _summary(path: Path, source: str, served) -> dict[str, Any]:
 def list_checkpoints(state: State) -> Response:
     h = state.holder
     served = h.current
-    paths = ckpt.list_checkpoints(h.directory)
-    best = h.directory / "best"
-    if (best / "meta.json").exists():
-        paths.append(best)
-    items = [_summary(p, "directory", served) for p in paths]
-    known = {p.name for p in paths}
+    paths = _local(state)
+    items = [_summary(p, "pinned" if p == h.root else "directory", served) for p in paths.values()]
+    known = set(paths)
     for name, entry in (_redis_call(state, read_checkpoint_index) or {}).items():
         if name not in known:
             items.append({"id": name, "source": "redis", "episode": entry.get("episode"),
@@ -285,14 +282,28 @@ def list_checkpoints(state: State) -> Response:
                   "pinned": h.pinned is not None, "checkpoints": items})
 
 
+def _local(state: AppState) -> dict[str, Path]:
+    """The checkpoints on disk that /checkpoints lists: the directory's ``ckpt-*`` and ``best``,
+    and the checkpoint given with --checkpoint when one was (it may sit among other models)."""
+    h = state.holder
+    paths = {p.name: p for p in ckpt.list_checkpoints(h.directory)}
+    best = h.directory / "best"
+    if (best / "meta.json").exists():
+        paths["best"] = best
+    if (h.root / "meta.json").exists():
+        paths.setdefault(h.root.name, h.root)
+    return paths
+
+
 def _find(state: AppState, ckpt_id: str) -> Path:
-    """The checkpoint directory called ``ckpt_id``: in the directory, else at the path the
-    learner listed in Redis. 404 otherwise. Never outside those places (no ``..``)."""
+    """The checkpoint called ``ckpt_id`` among those /checkpoints lists (on disk, or at the path
+    the learner listed in Redis). 404 otherwise: a sibling directory of the served checkpoint
+    is not listed, so it is neither served nor downloadable."""
     if ckpt_id.endswith((".tmp", ".old")) or ".." in ckpt_id:
         raise HTTPException(404, f"no checkpoint {ckpt_id!r}")
     directory = state.holder.directory
-    p = directory / ckpt_id
-    if (p / "meta.json").is_file() and p.resolve().parent == directory.resolve():
+    p = _local(state).get(ckpt_id)
+    if p is not None and (p / "meta.json").is_file():
         return p
     entry = (_redis_call(state, read_checkpoint_index) or {}).get(ckpt_id)
     if entry and isinstance(entry.get("path"), str):
