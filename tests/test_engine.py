@@ -303,3 +303,24 @@ def test_a_restarted_actor_draws_new_episodes():
     assert train_episode_seed(0, 1, 5) == train_episode_seed(0, 1, 5, 0)  # the local wiring: unchanged
     seeds = {train_episode_seed(0, 1, 5, inc) for inc in (0, 12345, 2**62 + 7)}
     assert len(seeds) == 3
+
+
+def test_status_rates_average_over_bursty_delivery(tmp_path, monkeypatch):
+    """Issue 17: transitions arrive in bursts (chunks, back-pressure); the status rate is taken
+    over the last 10 s, so 40 rows every 4 s read as 10 rows/s, not 40 or 0 by turns."""
+    import crar_common.training.learner_loop as loop
+
+    now = [1000.0]
+    monkeypatch.setattr(loop.time, "monotonic", lambda: now[0])
+    cfg = tiny_config("crar")
+    learner = LearnerService(cfg, make_replay(cfg), InMemoryWeightStore(cfg.hash), tmp_path, checkpoint_every=0)
+    learner._report(force=True)  # first mark
+    seen = []
+    for t in range(1, 25):
+        now[0] = 1000.0 + t
+        if t % 4 == 0:
+            learner.source.received += 40  # one burst
+        learner._report()
+        seen.append(learner.rates["transitions_per_s"])
+    assert all(r > 0 for r in seen[4:])  # never reads 0 between bursts once a burst is in the window
+    assert seen[-1] == pytest.approx(10.0, rel=0.25)

@@ -35,6 +35,9 @@ def _transport_errors() -> tuple[type[BaseException], ...]:
         return (ConnectionError, OSError)
 
 
+RATE_WINDOW_S = 10.0  # seconds over which status reports updates/s and transitions/s
+
+
 class LearnerService:
     def __init__(self, cfg: CRARConfig, source, weights, ckpt_dir: str | Path,
                  status_sink: Callable[[dict], None] | None = None,
@@ -56,6 +59,7 @@ class LearnerService:
         self.metrics: dict[str, float] = {}
         self._t0 = time.monotonic()
         self._rate_mark = (time.monotonic(), 0, 0)
+        self._rate_marks: deque[tuple[float, int, int]] = deque()  # (time, updates, received)
         self.rates = {"updates_per_s": 0.0, "transitions_per_s": 0.0}
         self.redis_ok = True
         self.last_checkpoint: str | None = None
@@ -173,11 +177,19 @@ class LearnerService:
                 "env_steps": self.received}
 
     def _report(self, force: bool = False) -> None:
-        now, u0, r0 = time.monotonic(), *self._rate_mark[1:]
-        dt = now - self._rate_mark[0]
-        if dt < 1.0 and not force:
+        now = time.monotonic()
+        if now - self._rate_mark[0] < 1.0 and not force:
             return
-        if dt >= 1.0:
+        if now - self._rate_mark[0] >= 1.0:
+            # rates over the last RATE_WINDOW_S seconds, not the last report's 1 s: actors deliver in
+            # bursts (chunks, back-pressure), so a 1 s window read 0.0 transitions/s most of the time
+            if not self._rate_marks:  # the first report: counters as restored (a resume starts high)
+                self._rate_marks.append((self._rate_mark[0], self.updates, self.received))
+            self._rate_marks.append((now, self.updates, self.received))
+            while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] >= RATE_WINDOW_S:
+                self._rate_marks.popleft()
+            t0, u0, r0 = self._rate_marks[0]
+            dt = max(1e-9, now - t0)
             self.rates = {"updates_per_s": (self.updates - u0) / dt, "transitions_per_s": (self.received - r0) / dt}
             self._rate_mark = (now, self.updates, self.received)
         st = self.status()
