@@ -37,6 +37,15 @@ def test_health_ready_model_docs_and_metrics(server):
     assert m["config_hash"] == cfg.hash
     assert m["rho_max"] == pytest.approx(cfg.env.rho_max) == pytest.approx(np.hypot(40.0, 60.0))  # the hall
     assert "swagger" in c.get("/docs").text.lower()
+    import re
+
+    for page in ("/docs", "/redoc"):  # offline: every asset comes from this server, none from a CDN
+        html = c.get(page).text
+        assets = re.findall(r'(?:src|href)=["\']([^"\']+)["\']', html)
+        assert assets and not [a for a in assets if a.startswith(("http:", "https:", "//"))], (page, assets)
+        for a in assets:
+            r = c.get(a)
+            assert r.status_code == 200 and len(r.content) > 1000, (page, a, r.status_code)
     schema = c.get("/openapi.json").json()
     assert {"/act", "/act/batch", "/status", "/checkpoints/{ckpt_id}/activate"} <= set(schema["paths"])
     assert "ActRequest" in schema["components"]["schemas"]

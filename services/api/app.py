@@ -13,6 +13,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi_offline import FastAPIOffline
 
 from crar_common.transport.keys import Keys
 from services.api.acting import Batcher, RobotRegistry
@@ -139,7 +140,9 @@ def create_app(settings: APISettings) -> FastAPI:
             if redis_client is not None:
                 redis_client.close()
 
-    app = FastAPI(title="crar API", version="1", description=DESCRIPTION, lifespan=lifespan)
+    # /docs and /redoc from assets in the fastapi-offline package: they render with no internet
+    # (FastAPI's own pages load Swagger UI and ReDoc from a CDN)
+    app = FastAPIOffline(title="crar API", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.include_router(router)
     # the router tries routes in order: ours (/act first) before /docs, /redoc, /openapi.json
     app.router.routes.sort(key=lambda r: getattr(r, "include_in_schema", True) is False)
