@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from threading import Event
@@ -95,6 +96,7 @@ class ActorWorker:
         self.rng = np.random.default_rng([cfg.train.seed, _SEED_SALT, actor_id, *inc])
         self.weights_version = 0
         self.warmup = True
+        self.recent_returns: deque[float] = deque(maxlen=20)  # for the status (dashboard)
         self.stats = ActorStats()
         self._o = None  # the current observation; None between episodes
         self._episode_acc: dict = {}
@@ -204,7 +206,8 @@ class ActorWorker:
                 "correction_on": self.correction_on(), "weights_version": self.weights_version,
                 "pending_rows": self.writer.pending_rows, "sent": getattr(self.writer, "sent", 0),
                 "produced": self.stats.produced, "explore_std": self.explore_std,
-                "throttled_s": round(self.throttled_s, 1)}
+                "throttled_s": round(self.throttled_s, 1),
+                "mean_return": (sum(self.recent_returns) / len(self.recent_returns)) if self.recent_returns else None}
 
     def _heartbeat(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -282,6 +285,7 @@ class ActorWorker:
             return None
         self._o = None
         s.episodes += 1
+        self.recent_returns.append(acc["return"])
         s.outcomes.append(info["event"])
         del s.outcomes[:-100]
         return {"episode": s.episodes, "return": acc["return"], "steps": acc["steps"], "outcome": info["event"],

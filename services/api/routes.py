@@ -189,6 +189,16 @@ def _redis_call(state: AppState, fn, *args):
     return out
 
 
+_DASHBOARD = Path(__file__).with_name("dashboard.html")
+
+
+@router.get("/dashboard", include_in_schema=False)
+def dashboard() -> Response:
+    """A live page of the training cluster (/status and /checkpoints, polled every 2 s by the
+    page's own script; no CDN, no page reload); activating a checkpoint asks for the API token."""
+    return Response(_DASHBOARD.read_bytes(), media_type="text/html; charset=utf-8")
+
+
 @router.get("/status", response_model=StatusResponse, tags=["status"],
             summary="Learner, actors, Redis and the served model")
 def status(state: State) -> Response:
