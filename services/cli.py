@@ -332,6 +332,23 @@ def cluster_cmd(actors: Annotated[int, typer.Option(min=1, help="actor processes
     raise typer.Exit(run_cluster(actors, redis_url, run_id, variant, seed, run_dir, duration))
 
 
+@app.command("plot")
+def plot_cmd(
+    runs: Annotated[list[Path], typer.Argument(help="run directories (each with a metrics.jsonl)")],
+    out: Annotated[Path, typer.Option(help="PNG file to write")] = Path("training.png"),
+) -> None:
+    """Training curves: return, success rate (with validation), k_eta, sigma stage, env steps/s."""
+    from crar_common.plot import plot_runs
+
+    for r in runs:
+        if not r.exists():
+            _fail(f"no such path: {r}")
+    try:
+        typer.echo(f"wrote {plot_runs(runs, out)}")
+    except ValueError as e:
+        _fail(str(e))
+
+
 @app.command("scenes")
 def scenes_cmd() -> None:
     """List the shipped scenes."""

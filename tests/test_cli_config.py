@@ -151,3 +151,23 @@ def test_cluster_starts_redis_on_the_port_it_was_given(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_crar_plot_draws_a_run_and_refuses_bad_paths(tmp_path):
+    """Issue 15: `crar plot RUN...` writes a PNG of the training curves; a bad path is one line."""
+    import json
+
+    run = tmp_path / "crar-s9"
+    run.mkdir()
+    rows = [{"episode": i, "return": float(i), "outcome": "success" if i % 2 else "collision", "k_eta": i // 10,
+             "correction_on": i < 25, "sigma_stage": min(3, 1 + i // 10), "steps_per_s": 50.0} for i in range(1, 41)]
+    rows.insert(20, {"eval": {"episode": 20, "SR": 0.5}})
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    out = tmp_path / "curves.png"
+    r = _crar("plot", str(run), "--out", str(out))
+    assert r.returncode == 0 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", r.stderr
+    r = _crar("plot", str(tmp_path / "nope"))
+    assert r.returncode == 2 and "no such path" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    (tmp_path / "empty").mkdir()
+    r = _crar("plot", str(tmp_path / "empty"))
+    assert r.returncode == 2 and "no metrics.jsonl" in r.stderr

@@ -7,8 +7,8 @@
 "before" is the learner as it was: fp32 networks, Adam foreach, one predictor step per update
 (``TD3Config.bf16 = False``, ``PredictorConfig.update_every = 1``); "now" is the default config
 (bf16, fused Adam, a predictor step every update); "pred4" adds a predictor step every 4th update
-only. Every run here gates the correction as the first pair did (cumulative, [k_eta] 17, counted
-in warm-up), so the runs differ in the learner only.
+only. The k_eta gate is the default one, so a pair run with one version of the code differs in
+the learner only (``--first-pair-gate``: cumulative, [k_eta] 17, as the first pair ran).
 Both are CRAR through the local wiring (the engine's ActorWorker + LearnerService), the same seed,
 so they see the same training episodes. Runs checkpoint every 25 episodes, keep every
 checkpoint, and resume when started again. ``eval`` scores the checkpoints every ``--every``
@@ -26,7 +26,7 @@ import json
 from pathlib import Path
 
 
-def config(which: str, seed: int, episodes: int):
+def config(which: str, seed: int, episodes: int, gate_as_first_pair: bool = False):
     from crar_common.run_config import make_config
 
     cfg = make_config("crar", seed=seed, episodes=episodes, checkpoint_every=25, keep_last=10_000, torch_threads=1)
@@ -35,16 +35,17 @@ def config(which: str, seed: int, episodes: int):
         td3, pred = dataclasses.replace(td3, bf16=False), dataclasses.replace(pred, update_every=1)
     elif which == "pred4":  # every lever: bf16, fused Adam and a predictor step every 4th update
         td3, pred = dataclasses.replace(td3, bf16=True), dataclasses.replace(pred, update_every=4)
-    # the k_eta gate as it was when the first pair ran, so every run here gates alike
-    risk = dataclasses.replace(cfg.risk, k_eta_mode="cumulative", k_eta_max=17)
-    return dataclasses.replace(cfg, td3=td3, predictor=pred, risk=risk)
+    if gate_as_first_pair:  # the k_eta gate of the first pair's runs (docs/DECISIONS.md)
+        cfg = dataclasses.replace(cfg, risk=dataclasses.replace(cfg.risk, k_eta_mode="cumulative", k_eta_max=17))
+    return dataclasses.replace(cfg, td3=td3, predictor=pred)
 
 
-def train(which: list[str], seed: int, episodes: int, out: Path) -> None:
+def train(which: list[str], seed: int, episodes: int, out: Path, first_pair_gate: bool = False) -> None:
     from crar_common.training.local import LocalTrainer
 
     for w in which:
-        t = LocalTrainer(config(w, seed, episodes), out / f"{w}-s{seed}", resume=True, progress=True, tensorboard=False)
+        t = LocalTrainer(config(w, seed, episodes, first_pair_gate), out / f"{w}-s{seed}", resume=True, progress=True,
+                         tensorboard=False)
         if w == "before":  # Adam as it was
             import torch
 
@@ -125,9 +126,10 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=50)
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--out", type=Path, default=Path("runs/speed"))
+    ap.add_argument("--first-pair-gate", action="store_true", help="gate as the first pair ran (cumulative, 17)")
     a = ap.parse_args()
     if a.what == "train":
-        train(a.which, a.seed, a.episodes, a.out)
+        train(a.which, a.seed, a.episodes, a.out, a.first_pair_gate)
     elif a.what == "eval":
         evaluate_checkpoints(a.out, a.every, a.eval_episodes)
     else:
