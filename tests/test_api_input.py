@@ -184,6 +184,38 @@ def test_fuzz_from_the_openapi_schema_no_5xx(server):
 
 
 
+def test_valid_bodies_generated_from_the_schema_are_accepted(server):
+    """Issue 17: the schema states the server's cross-field rules (one scan form, one goal form, a
+    pose with a world goal), so every body schemathesis generates as valid gets 200 from /act and
+    /act/batch. Distinct robot ids in a batch cannot be stated in JSON Schema: those cases are
+    assumed away (the server's 422 for them is tested above)."""
+    import schemathesis
+    from hypothesis import HealthCheck, Phase, assume, given, settings
+
+    schema = schemathesis.openapi.from_dict(server.client.get("/openapi.json").json())
+    bad, calls = [], 0
+    for result in schema.get_all_operations():
+        op = result.ok()
+        if op.method.upper() != "POST" or op.path not in ("/act", "/act/batch"):
+            continue
+
+        @settings(max_examples=40, deadline=None, database=None, phases=[Phase.generate], derandomize=True,
+                  suppress_health_check=list(HealthCheck))
+        @given(case=op.as_strategy(generation_mode=schemathesis.GenerationMode.POSITIVE))
+        def run(case):
+            nonlocal calls
+            if case.operation.path == "/act/batch":
+                ids = [r.get("robot_id") for r in case.body["robots"]]
+                assume(len(set(ids)) == len(ids))
+            resp = case.call(base_url=server.url, headers=AUTH, timeout=10)
+            calls += 1
+            if resp.status_code != 200:
+                bad.append((case.operation.path, resp.status_code, resp.text[:300], str(case.body)[:300]))
+
+        run()
+    assert calls >= 40 and not bad, bad[:3]
+
+
 def test_a_client_that_leaves_mid_body_is_no_server_error(server, caplog):
     """Announce 5,000 bytes, send 40, disconnect: not an ERROR traceback, not counted as a 500."""
     import socket

@@ -33,9 +33,21 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
+def _given(*names: str, absent: tuple[str, ...] = ()) -> dict:
+    """JSON Schema: each of ``names`` present and not null; each of ``absent`` missing or null."""
+    return {"required": list(names), "properties": {**{n: {"not": {"type": "null"}} for n in names},
+                                                    **{n: {"type": "null"} for n in absent}}}
+
+
 class Goal(_Strict):
     """Either ``distance`` + ``angle`` (robot frame), or ``x`` + ``y`` (world frame, with
     ``pose`` in the request)."""
+
+    # the cross-field rules below, stated in the published schema (issue 17): a client generated
+    # from it builds only bodies the server accepts
+    model_config = ConfigDict(extra="forbid", strict=True,
+                              json_schema_extra={"oneOf": [_given("distance", "angle", absent=("x", "y")),
+                                                          _given("x", "y", absent=("distance", "angle"))]})
 
     distance: Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="m")] | None = None
     # +-pi (a bearing from atan2; rounding allowed): a value in degrees beyond that must not pass
@@ -71,7 +83,8 @@ class Velocity(_Strict):
 
 
 MAX_LASER_BEAMS = 8192
-LaserValue = float | Annotated[str, Field(pattern=r"^([+-]?inf|nan)$")] | None
+LaserValue = (Annotated[float, Field(ge=0.0, description='m; "-inf" for an object closer than range_min')]
+              | Annotated[str, Field(pattern=r"^([+-]?inf|nan)$")] | None)
 _LASER_EXAMPLE = {  # a 270-degree sensor of 1,081 beams, 0.25 deg apart, starting behind-right
     "angle_min": -2.35619449, "angle_max": 2.35619449, "angle_increment": 0.00436332313,
     "range_min": 0.02, "range_max": 30.0, "mount_yaw": 0.0,
@@ -91,7 +104,8 @@ class LaserScanIn(_Strict):
     angle_min: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")]
     angle_max: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, description="rad")] | None = None
     angle_increment: Annotated[float, Field(ge=-10.0, le=10.0, allow_inf_nan=False,
-                                            description="rad between beams; not 0")]
+                                            description="rad between beams; not 0",
+                                            json_schema_extra={"not": {"const": 0}})]
     range_min: Annotated[float, Field(ge=0.0, le=1e3, allow_inf_nan=False, description="m")] = 0.0
     range_max: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False, description="m")] = 1e6
     mount_yaw: Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False,
@@ -116,6 +130,12 @@ class LaserScanIn(_Strict):
 
 
 class ActRequest(_Strict):
+    # exactly one scan form; a world-frame goal needs the pose (the validator below, in the schema)
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={
+        "oneOf": [_given("scan"), _given("scans"), _given("laser_scan")],
+        "if": {"required": ["goal"], "properties": {"goal": _given("x")}},
+        "then": _given("pose")})
+
     robot_id: RobotId
     scan: Scan | None = Field(None, description="the scan at t; the service keeps t-2, t-1")
     laser_scan: LaserScanIn | None = Field(None, description="the scan at t as the LiDAR driver publishes it "
@@ -140,7 +160,11 @@ class ActRequest(_Strict):
 
 
 class BatchRequest(_Strict):
-    robots: Annotated[list[ActRequest], Field(min_length=1, max_length=MAX_BATCH)]
+    # JSON Schema cannot say "robot_id distinct across items"; the description says it and the
+    # server answers 422 (uniqueItems, stated too, is the weaker rule it can say)
+    robots: Annotated[list[ActRequest], Field(min_length=1, max_length=MAX_BATCH,
+                                              description="one step per robot: every robot_id distinct",
+                                              json_schema_extra={"uniqueItems": True})]
 
     @model_validator(mode="after")
     def _distinct(self) -> BatchRequest:
