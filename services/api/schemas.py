@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, model_validator
 
 N_BEAMS = 180
 MAX_BATCH = 256
@@ -83,7 +83,9 @@ class Velocity(_Strict):
 
 
 MAX_LASER_BEAMS = 8192
-LaserValue = (Annotated[float, Field(ge=0.0, description='m; "-inf" for an object closer than range_min')]
+# ">= 0" is checked by LaserScanIn's validator (with a hint); the schema states it too
+LaserValue = (Annotated[float, WithJsonSchema({"type": "number", "minimum": 0,
+                                               "description": 'm; "-inf" for an object closer than range_min'})]
               | Annotated[str, Field(pattern=r"^([+-]?inf|nan)$")] | None)
 _LASER_EXAMPLE = {  # a 270-degree sensor of 1,081 beams, 0.25 deg apart, starting behind-right
     "angle_min": -2.35619449, "angle_max": 2.35619449, "angle_increment": 0.00436332313,
