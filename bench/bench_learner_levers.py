@@ -129,7 +129,8 @@ def bench(threads: int, iters: int, rounds: int) -> dict[str, float]:
     steps["predictor update (batch 256, 3 heads)"] = (
         lambda: pred.update(b.scans[:n], b.feats[:n], b.risk_labels[:n], b.risk_masks[:n]), 1)
     steps["learner update before (fp32, foreach, predictor every update)"] = (lambda: before.update(b), 1)
-    steps[f"learner update now (bf16, fused, predictor every {k}th)"] = (lambda: now.update(b), k)
+    every = "every update" if k == 1 else f"every {k}th update"
+    steps[f"learner update now (bf16, fused, predictor step {every})"] = (lambda: now.update(b), k)
     res: dict[str, list[float]] = {name: [] for name in steps}
     for fn, per in steps.values():
         timed(fn, 3, per)
