@@ -57,8 +57,9 @@ class TD3Config:
     #  a_n = 0
     out_init_scale: float = 3e-3
     # chosen (issue 13): the hidden layers of the learner's networks under bf16 autocast, output
-    #  layers, weights, gradients and Adam in fp32 (networks.run_mixed); 1.5x faster updates on
-    #  this CPU at equal learning (docs/DECISIONS.md "Learner speed"). Acting and export are fp32.
+    #  layers, weights, gradients and Adam in fp32 (networks.run_mixed); with fused Adam a TD3
+    #  update takes 8.3 ms instead of 11.1 on 1 thread, at equal learning (docs/DECISIONS.md
+    #  "Learner speed"). Acting and export are fp32.
     bf16: bool = True
 
     def __post_init__(self) -> None:
