@@ -103,8 +103,8 @@ class TD3Learner:
         self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
         for net in (self.actor, self.actor_target, *self.critics, *self.critic_targets):
             net.bf16 = cfg.bf16
-        # fused Adam: one kernel over all parameters; with bf16 it cut a TD3 update by 15 % on 1
-        # thread here (bench/bench_learner_levers.py), in fp32 it changed nothing
+        # fused Adam: one kernel over all parameters; 0-16 % off a TD3 update here, never slower
+        # by more than the noise (bench/bench_learner_levers.py, docs/DECISIONS.md)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr, fused=True)
         # target smoothing noise
@@ -204,5 +204,6 @@ class TD3Learner:
         if state.get("noise_rng_device", "cpu") == self.device.type:
             self.noise_gen.set_state(state["noise_rng"])
         else:  # a CPU generator's state does not fit a CUDA one: the resume is exact but for the noise
-            log.warning("checkpoint's smoothing-noise RNG is for %s, this learner runs on %s: reseeded",
+            log.warning("checkpoint's smoothing-noise RNG is for %s, this learner runs on %s: the noise "
+                        "stream restarts from the run seed",
                         state.get("noise_rng_device", "cpu"), self.device.type)
