@@ -187,8 +187,9 @@ def test_fuzz_from_the_openapi_schema_no_5xx(server):
 def test_valid_bodies_generated_from_the_schema_are_accepted(server):
     """Issue 17: the schema states the server's cross-field rules (one scan form, one goal form, a
     pose with a world goal), so every body schemathesis generates as valid gets 200 from /act and
-    /act/batch. Distinct robot ids in a batch cannot be stated in JSON Schema: those cases are
-    assumed away (the server's 422 for them is tested above)."""
+    /act/batch. Two limits JSON Schema cannot state are assumed away: distinct robot ids in a
+    batch (the server's 422 for them is tested above) and the body size (413 over
+    ``max_body_bytes``, tested in test_malformed_bodies_are_422_oversized_413_and_json_only)."""
     import schemathesis
     from hypothesis import HealthCheck, Phase, assume, given, settings
 
@@ -207,6 +208,7 @@ def test_valid_bodies_generated_from_the_schema_are_accepted(server):
             if case.operation.path == "/act/batch":
                 ids = [r.get("robot_id") for r in case.body["robots"]]
                 assume(len(set(ids)) == len(ids))
+            assume(len(json.dumps(case.body).encode()) < server.settings.max_body_bytes)
             resp = case.call(base_url=server.url, headers=AUTH, timeout=10)
             calls += 1
             if resp.status_code != 200:
