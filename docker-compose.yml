@@ -47,7 +47,7 @@ services:
       <<: *crar-env
       CRAR_CHECKPOINT_DIR: /data/checkpoints
       CRAR_CHECKPOINT_EVERY: ${CRAR_CHECKPOINT_EVERY:-2000}
-      # torch threads: more than the cores left beside the actors makes OpenMP spin (e2e: 1)
+      # torch threads: at most the cores the actors leave free (the e2e test on 2 cores: 1)
       CRAR_TORCH_THREADS: ${CRAR_LEARNER_THREADS:-2}
       CRAR_TENSORBOARD_DIR: /data/tensorboard
     volumes:
