@@ -279,3 +279,26 @@ def test_two_runs_never_mix_in_one_directory(tmp_path):
     t.close()
     lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [x["episode"] for x in lines] == [1]
+
+
+def test_refill_episodes_after_a_resume_do_not_count(tmp_path):
+    """Issue 15: resumed without --save-replay, the episodes that only refill the replay up to
+    learning_starts are logged as refill episodes and do not count toward the budget."""
+    cfg = tiny_config("crar", episodes=3)
+    a = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    a.run(3)
+    a.close()
+    b = LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False)
+    assert b.episode == 3 and b.refilling()  # the replay was not saved: empty, below learning_starts
+    b.run(5)
+    assert b.episode == 5 and b.refill_episodes >= 1 and not b.refilling()
+    b.close()
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    refills = [r for r in rows if r.get("refill")]
+    counted = [r for r in rows if "episode" in r and "outcome" in r]
+    assert len(refills) == b.refill_episodes and "episode" not in refills[0]
+    assert [r["episode"] for r in counted] == [1, 2, 3, 4, 5]
+    assert sum(r["steps"] for r in refills) >= cfg.train.learning_starts  # they refilled the replay
+    c = LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False)
+    assert c.episode == 5 and c.refill_episodes == b.refill_episodes  # kept in the checkpoint
+    c.close()

@@ -122,6 +122,9 @@ class LocalTrainer:
         self.td3, self.pred = self.learner.learner.td3, self.learner.learner.pred
         self.best_sr = -1.0
         self.wall_s = 0.0  # training wall time over all sessions of this run (kept in checkpoints)
+        # episodes run after a resume without --save-replay only to refill the replay: they do not
+        # count toward the budget (issue 15)
+        self.refill_episodes = 0
         self.last_eval: dict[str, Any] | None = None
         self.recent: deque[str] = deque(maxlen=20)
         self.corrected_steps = 0
@@ -131,6 +134,7 @@ class LocalTrainer:
             d = meta["driver"]
             self.best_sr, self.last_eval, self.corrected_steps = d["best_sr"], d["last_eval"], d["corrected_steps"]
             self.wall_s = float(d.get("wall_s", 0.0))
+            self.refill_episodes = int(d.get("refill_episodes", 0))
             self.recent = deque(d["recent"], maxlen=20)
             log.info("resumed at episode %d (%d env steps, %d updates)", self.episode, self.env_steps, self.updates)
         self._sync()
@@ -147,7 +151,13 @@ class LocalTrainer:
     # ------------------------------------------------------------------ counters
     @property
     def episode(self) -> int:
-        return self.actor.stats.episodes
+        """Training episodes so far (the actor's count less the refill episodes)."""
+        return self.actor.stats.episodes - self.refill_episodes
+
+    def refilling(self) -> bool:
+        """Resumed without the replay and the learner cannot update yet: what the actor collects
+        now only refills the replay (warm-up at the start of a run is training and counts)."""
+        return self.learner.resumed_meta is not None and len(self.learner.source) < self.learner.min_replay
 
     @property
     def env_steps(self) -> int:
@@ -205,11 +215,22 @@ class LocalTrainer:
         marks: deque[tuple[float, int, int]] = deque([(t0, self.env_steps, self.updates)], maxlen=11)
         try:
             while self.episode < target:
+                refill = self.refilling()
                 stats = self.run_episode()
                 if self._stop:
                     raise KeyboardInterrupt
                 now = time.perf_counter()
                 self.wall_s = wall0 + (now - t0)
+                if refill:  # not a training episode: logged apart, not counted, not in steps/s
+                    self.refill_episodes += 1
+                    stats["refill_episode"] = stats.pop("episode")
+                    self._log({**stats, "refill": True, "wall_s": self.wall_s})
+                    marks.clear()
+                    marks.append((now, self.env_steps, self.updates))
+                    bar.set_postfix_str(f"refilling the replay after a resume: {len(self.learner.source)} / "
+                                        f"{self.learner.min_replay} transitions (not counted)")
+                    continue
+                stats["episode"] = self.episode  # the training episode's index (refills not counted)
                 stats["wall_s"] = self.wall_s  # for time-to-quality curves (issue 13)
                 marks.append((now, self.env_steps, self.updates))
                 ta, sa, ua = marks[0]
@@ -261,7 +282,7 @@ class LocalTrainer:
             if "eval" in record:
                 for k in ("SR", "CR", "TR", "rho_T"):
                     self._tb.add_scalar(f"eval/{k}", record["eval"][k], self.episode)
-            else:
+            elif not record.get("refill"):
                 for k in ("return", "steps", "corrected_steps", "k_eta", "sigma_stage", "success_rate_20"):
                     self._tb.add_scalar(f"episode/{k}", float(record[k]), self.episode)
 
@@ -272,7 +293,7 @@ class LocalTrainer:
         extra = {"episode": self.episode, "env_steps": self.env_steps, "actors": [self.actor.state_dict()],
                  "agent": {"corrector": self.actor.state.corrector_state(), "trusted": self.learner.learner.trusted()},
                  "driver": {"best_sr": self.best_sr, "last_eval": self.last_eval, "recent": list(self.recent),
-                            "wall_s": self.wall_s,
+                            "wall_s": self.wall_s, "refill_episodes": self.refill_episodes,
                             "corrected_steps": self.corrected_steps}}
         return self.learner.save_checkpoint(name or f"ckpt-{self.episode:06d}", extra, self.save_replay,
                                             prune=name is None)
