@@ -171,3 +171,28 @@ def test_crar_plot_draws_a_run_and_refuses_bad_paths(tmp_path):
     (tmp_path / "empty").mkdir()
     r = _crar("plot", str(tmp_path / "empty"))
     assert r.returncode == 2 and "no metrics.jsonl" in r.stderr
+
+
+def test_render_legend_names_everything_drawn_with_a_scale_bar(tmp_path):
+    """Issue 15: the legend explains pedestrians, moving and static obstacles, routes, start, goal
+    and the end of the driven path; a scale bar gives metres."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    from crar_common.env.scene import episode_seed, load_scene, sample_episode
+    from crar_common.render import add_legend, draw_scene
+
+    sc = load_scene("test2")
+    spec = sample_episode(sc, np.random.default_rng(episode_seed(0, 0)))
+    fig, ax = plt.subplots()
+    draw_scene(ax, sc, spec, np.array([spec.start[:2], spec.goal]))
+    add_legend(ax, sc)
+    labels = {t.get_text() for t in ax.get_legend().get_texts()}
+    assert {"start", "goal", "robot path", "end of the path", "wall", "static obstacle", "pedestrian route",
+            "pedestrian (at its start)", "moving obstacle (arrow: its travel)"} <= labels
+    assert any(isinstance(a, AnchoredSizeBar) for a in ax.artists)
+    plt.close(fig)
