@@ -19,19 +19,38 @@ from crar_common.risk import RiskConfig, compute_real_risk_norm, compute_score_g
 from crar_common.risk.correction import corrected_action  # noqa: E402
 
 
-def render_risk_map(out: str | Path, scene: str = "test2", seed: int = 0, index: int = 0, step: int = 0,
+def _drive(env: NavEnv, pol, seed: int, index: int, steps: int | None, cfg: RiskConfig):
+    """Reset to the episode and drive ``steps`` steps; ``steps=None``: up to the first step whose
+    real risk' reaches [k_risk] (the correction would fire: something is near), else the riskiest
+    step of the episode. Returns (steps driven, the last info)."""
+    obs, info = env.reset(seed=episode_seed(seed, index))
+    pol.reset(env)
+    if steps is None:  # a first pass finds the step, a second drives there (the episode is seeded)
+        risks = [compute_real_risk_norm(info["scan"], cfg)]
+        while risks[-1] < cfg.k_risk:
+            obs, _, term, trunc, info = env.step(pol.act(obs, info))
+            risks.append(compute_real_risk_norm(info["scan"], cfg))
+            if term or trunc:
+                break
+        target = len(risks) - 1 if risks[-1] >= cfg.k_risk else int(np.argmax(risks[:-1] or [0]))
+        return _drive(env, pol, seed, index, target, cfg)
+    for k in range(steps):
+        obs, _, term, trunc, info = env.step(pol.act(obs, info))
+        if term or trunc:
+            return k + 1, info
+    return steps, info
+
+
+def render_risk_map(out: str | Path, scene: str = "test2", seed: int = 0, index: int = 0, step: int | None = None,
                     policy: str = "goal", cfg: RiskConfig | None = None) -> Path:
+    """Draw the robot's state after ``step`` steps of ``policy`` (None: the first step where
+    something is near, see ``_drive``)."""
     from crar_common.evaluation import make_policy
 
     cfg = cfg or RiskConfig()
     env = NavEnv(scene)
-    obs, info = env.reset(seed=episode_seed(seed, index))
     pol = make_policy(policy)
-    pol.reset(env)
-    for _ in range(step):
-        obs, _, term, trunc, info = env.step(pol.act(obs, info))
-        if term or trunc:
-            break
+    step, info = _drive(env, pol, seed, index, step, cfg)
     x, y, yaw = info["pose"]
     scan = info["scan"]
     score = compute_score_grid(scan, info["goal_bearing"], cfg)  # eq. (8)-(10)
@@ -47,16 +66,20 @@ def render_risk_map(out: str | Path, scene: str = "test2", seed: int = 0, index:
         ax.add_patch(plt.Rectangle((b[0] - b[2], b[1] - b[3]), 2 * b[2], 2 * b[3], fc="#d62728", alpha=0.6))
     ang = yaw + np.arange(len(scan)) * (2 * math.pi / len(scan))
     hit = scan < cfg.l_max - 1e-3
-    ax.plot(x + scan[hit] * np.cos(ang[hit]), y + scan[hit] * np.sin(ang[hit]), ".", ms=2, color="#2ca02c")
+    ax.plot(x + scan[hit] * np.cos(ang[hit]), y + scan[hit] * np.sin(ang[hit]), ".", ms=2.5, color="#17becf",
+            label="LiDAR hits")
     for i, j in enumerate(cols):  # selected cells, world frame; column j is 18 j deg clockwise of heading
         th = math.degrees(yaw) - j * width
         ax.add_patch(Wedge((x, y), (i + 1) * ring, th - width / 2, th + width / 2, width=ring, fc="yellow",
                            ec="k", alpha=0.6))
     ax.add_patch(plt.Circle((x, y), cfg.l_max, fill=False, ls="--", lw=0.6))
     ax.arrow(x, y, 0.8 * math.cos(yaw), 0.8 * math.sin(yaw), width=0.05, color="k")
+    ax.plot([x], [y], "o", color="k", ms=5, label="robot (arrow: heading)")
     ax.set_xlim(x - 4.5, x + 4.5)
     ax.set_ylim(y - 4.5, y + 4.5)
-    ax.set_title("(a) local top view: LiDAR hits (green), selected cells (yellow)", fontsize=9)
+    ax.legend(loc="upper right", fontsize=6.5, framealpha=0.85)
+    ax.set_title(f"(a) world frame (x, y in m), step {step}: LiDAR hits (cyan),\n"
+                 "selected cells (yellow), start (green), goal (purple)", fontsize=9)
 
     axp = fig.add_subplot(1, 2, 2, projection="polar")
     axp.set_theta_zero_location("N")  # heading up
@@ -71,8 +94,9 @@ def render_risk_map(out: str | Path, scene: str = "test2", seed: int = 0, index:
     axp.set_xticklabels([str(j) for j in range(cfg.part)], fontsize=7)
     axp.set_yticklabels([])
     fig.colorbar(mesh, ax=axp, fraction=0.04, label="score(i, j): darker = riskier")
-    axp.set_title(f"(b) scores, path columns {list(map(int, cols))}\nrisk'={compute_real_risk_norm(scan, cfg):.2f}"
-                  f"  a*=(v {v_star:.2f}, w {w_star:.2f})", fontsize=9)
+    axp.set_title(f"(b) robot frame, heading up (rings {ring:.2f} m): scores, path columns "
+                  f"{list(map(int, cols))}\nrisk' = {compute_real_risk_norm(scan, cfg):.2f}, "
+                  f"a* = (v* {v_star:.2f} m/s, omega* {w_star:.2f} rad/s)", fontsize=9)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -203,7 +203,9 @@ def risk_map_cmd(
     scene: Annotated[str, typer.Option(help="a shipped scene (crar scenes) or a scene .json")] = "test2",
     seed: Annotated[int, typer.Option(help="evaluation seed")] = 0,
     index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
-    step: Annotated[int, typer.Option(help="drive this many steps with --policy before drawing")] = 40,
+    step: Annotated[int | None, typer.Option(
+        help="drive this many steps with --policy before drawing (default: up to the first step where "
+             "something is near, the real risk' at [k_risk])")] = None,
     policy: Annotated[str, typer.Option(help="who drives until --step: orca | goal | random | stop | a checkpoint")] = "goal",
     out: Annotated[Path, typer.Option(help="PNG file to write")] = Path("risk.png"),
 ) -> None:

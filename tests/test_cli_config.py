@@ -196,3 +196,24 @@ def test_render_legend_names_everything_drawn_with_a_scale_bar(tmp_path):
             "pedestrian (at its start)", "moving obstacle (arrow: its travel)"} <= labels
     assert any(isinstance(a, AnchoredSizeBar) for a in ax.artists)
     plt.close(fig)
+
+
+def test_risk_map_by_default_draws_a_step_where_something_is_near(tmp_path):
+    """Issue 15: with no --step, the goal-seeker is driven to the first step whose real risk'
+    reaches [k_risk]; the PNG is written."""
+    from crar_common.env.nav_env import NavEnv
+    from crar_common.evaluation import make_policy
+    from crar_common.risk import RiskConfig, compute_real_risk_norm
+    from crar_common.risk_map import _drive, render_risk_map
+
+    cfg = RiskConfig()
+    env = NavEnv("test2")
+    try:
+        k, info = _drive(env, make_policy("goal"), 3, 0, None, cfg)
+        assert k > 0 and compute_real_risk_norm(info["scan"], cfg) >= cfg.k_risk
+        k2, info2 = _drive(env, make_policy("goal"), 3, 0, k - 1, cfg)  # the step before: below it
+        assert k2 == k - 1 and compute_real_risk_norm(info2["scan"], cfg) < cfg.k_risk
+    finally:
+        env.close()
+    out = render_risk_map(tmp_path / "risk.png", "test2", 3)
+    assert out.read_bytes()[:4] == b"\x89PNG"
