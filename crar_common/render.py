@@ -19,7 +19,10 @@ from crar_common.env.scene import EpisodeSpec, Scene  # noqa: E402
 
 
 def draw_scene(ax, scene: Scene, spec: EpisodeSpec | None = None, path: np.ndarray | None = None,
-               goal_radius: float = 1.0, ped_positions: np.ndarray | None = None) -> None:
+               goal_radius: float = 1.0, ped_positions: np.ndarray | None = None,
+               moving_at_start: bool = True) -> None:
+    """The scene on ``ax``. ``moving_at_start`` False leaves the moving obstacles out (a caller
+    that draws where they are now, like `crar video`), keeping their travel arrows."""
     sx, sy = scene.size
     ax.add_patch(Rectangle((0, 0), sx, sy, fill=False, lw=0.5, ec="k"))
     for o in scene.obstacles:
@@ -28,6 +31,8 @@ def draw_scene(ax, scene: Scene, spec: EpisodeSpec | None = None, path: np.ndarr
                                  fill=True, fc="#f2d16b", ec="#b8901c", alpha=0.35, ls="--", lw=0.8))
         boxes, circles = o.footprint()
         color = "#d62728" if o.moving else ("#444444" if o.kind == "wall" else "#7f7f7f")
+        if o.moving and not moving_at_start:
+            boxes, circles = [], []
         for b in boxes:
             ax.add_patch(Polygon(box_corners(*b), closed=True, fc=color, ec="k", lw=0.3))
         for cx, cy, r in circles:
@@ -60,7 +65,7 @@ def draw_scene(ax, scene: Scene, spec: EpisodeSpec | None = None, path: np.ndarr
     ax.set_ylabel("y [m]")
 
 
-def add_legend(ax, scene: Scene) -> None:
+def add_legend(ax, scene: Scene, live: bool = False) -> None:
     """A legend for every kind of thing drawn (what the scene holds), and a scale bar."""
     handles, labels = ax.get_legend_handles_labels()
     kinds = {o.kind for o in scene.obstacles}
@@ -75,7 +80,8 @@ def add_legend(ax, scene: Scene) -> None:
         extra.append((Patch(fc="#d62728", ec="k"), "moving obstacle (arrow: its travel)"))
     if scene.pedestrians:
         extra.append((Line2D([], [], ls=":", color="#1f77b4"), "pedestrian route"))
-        extra.append((Line2D([], [], marker="o", ls="", mfc="#1f77b4", mec="k", ms=7), "pedestrian (at its start)"))
+        extra.append((Line2D([], [], marker="o", ls="", mfc="#1f77b4", mec="k", ms=7),
+                      "pedestrian" if live else "pedestrian (at its start)"))
     for h, lab in extra:
         handles.append(h)
         labels.append(lab)

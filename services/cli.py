@@ -351,6 +351,25 @@ def plot_cmd(
         _fail(str(e))
 
 
+@app.command("video")
+def video_cmd(
+    scene: Annotated[str, typer.Option(help="a shipped scene (crar scenes) or a scene .json")] = "test2",
+    policy: Annotated[str, typer.Option(help="orca | goal | random | stop | a checkpoint or model")] = "models/crar-s0",
+    seed: Annotated[int, typer.Option(help="evaluation seed")] = 0,
+    index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
+    every: Annotated[int, typer.Option(min=1, help="control steps (0.1 s each) per frame")] = 3,
+    fps: Annotated[float, typer.Option(min=1.0, max=50.0, help="frames per second when played")] = 10.0,
+    out: Annotated[Path, typer.Option(help="GIF file to write")] = Path("episode.gif"),
+) -> None:
+    """One episode as an animated GIF: pedestrians and moving obstacles as they move, the robot and its path."""
+    from crar_common.video import render_episode_gif
+
+    _scene_or_fail(scene)
+    pol = _policy_or_fail(policy)
+    path, outcome, n = render_episode_gif(out, scene, pol, seed, index, every, fps, getattr(pol, "env_config", None))
+    typer.echo(f"wrote {path} ({n} frames, {outcome})")
+
+
 @app.command("scenes")
 def scenes_cmd() -> None:
     """List the shipped scenes."""

@@ -217,3 +217,18 @@ def test_risk_map_by_default_draws_a_step_where_something_is_near(tmp_path):
         env.close()
     out = render_risk_map(tmp_path / "risk.png", "test2", 3)
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_crar_video_writes_an_animated_gif(tmp_path):
+    """Issue 15: an episode as an animated GIF, one frame every --every control steps."""
+    from PIL import Image
+
+    from crar_common.evaluation import make_policy
+    from crar_common.video import render_episode_gif
+
+    out, outcome, n = render_episode_gif(tmp_path / "ep.gif", "test1", make_policy("goal"), seed=0, every=5,
+                                         max_frames=4)
+    im = Image.open(out)
+    assert n == 4 and im.format == "GIF" and im.n_frames == 4
+    r = _crar("video", "--scene", "nowhere")
+    assert r.returncode == 2 and "unknown scene 'nowhere'" in r.stderr
