@@ -101,7 +101,11 @@ def ensure_base() -> None:
         sh("debootstrap", "--variant=minbase", "--include=python3,python3-venv,ca-certificates,redis-server",
            "bookworm", str(root), "http://deb.debian.org/debian", capture=True)
         for junk in ("var/cache/apt/archives", "var/lib/apt/lists", "usr/share/doc", "usr/share/man"):
-            shutil.rmtree(root / junk, ignore_errors=True)
+            for f in (root / junk).glob("*"):  # the contents; apt wants the directories themselves
+                if f.is_file():
+                    f.unlink()
+                elif f.is_dir() and f.name != "partial":
+                    shutil.rmtree(f, ignore_errors=True)
         tar = subprocess.Popen(["tar", "-C", str(root), "-c", "."], stdout=subprocess.PIPE)
         sh_in = subprocess.run(["docker", "import", "-", BASE], stdin=tar.stdout, capture_output=True, text=True)
         tar.wait()
