@@ -154,15 +154,10 @@ class RiskCorrector:
         v_ref = v if v_policy is None else v_policy
         omega_ref = omega if omega_policy is None else omega_policy
         agreed = abs(omega_star - omega_ref) <= cfg.k_omega and abs(v_star - v_ref) <= cfg.k_nu  # eq. (14)
-        if not count:
-            pass
-        elif agreed and cfg.k_eta_mode == "episodes":
-            if not self.episode_counted:  # Algorithm 1, once per episode
-                self.k_eta += 1
-                self.episode_counted = True
-        elif agreed:
-            self.k_eta += 1  # Algorithm 1
-        elif cfg.k_eta_mode == "consecutive":
+        if count and agreed and not (cfg.k_eta_mode == "episodes" and self.episode_counted):
+            self.k_eta += 1  # Algorithm 1 ("episodes": once per episode)
+            self.episode_counted = True
+        elif count and not agreed and cfg.k_eta_mode == "consecutive":
             self.k_eta = 0  # eq. (14)'s "otherwise"
         if self.k_eta > cfg.k_eta_max:  # eq. (13): pi = pi* from now on
             self.switched_off = True

@@ -245,7 +245,7 @@ class ActorWorker:
         self.state = self.state.new_episode()
         (self._o,), (self.state,) = observe_batch(self.params, [self.state], [SensorInput.from_info(info)])
         self._episode_acc = {"return": 0.0, "steps": 0, "corrected": 0, "gap_v": [], "gap_w": [], "agreed": [],
-                             "min_range": []}
+                             "min_range": [], "warmup_activations": 0}
 
     def step(self, stop: Event | None = None) -> dict | None:
         """One control step: act (uniform actions during warm-up, else policy + noise, then the
@@ -271,7 +271,7 @@ class ActorWorker:
         if res.corrected:
             acc["corrected"] += 1
         if res.corrected and self.warmup:  # reported, not counted (RiskCorrector.decide's count)
-            acc["warmup_activations"] = acc.get("warmup_activations", 0) + 1
+            acc["warmup_activations"] += 1
         elif res.corrected:  # eq. (14)'s test on every counted activation: |v* - v|, |omega* - omega|
             g = res.gate
             acc["gap_v"].append(round(abs(g.v_star - g.v_policy), 4))
@@ -295,7 +295,7 @@ class ActorWorker:
                 # one entry per activation, in order (for calibrating eq. 14 from metrics.jsonl)
                 "activations": {"agreed": acc["agreed"], "gap_v": acc["gap_v"], "gap_omega": acc["gap_w"],
                                 "min_range": acc["min_range"]},
-                "warmup_activations": acc.get("warmup_activations", 0),
+                "warmup_activations": acc["warmup_activations"],
                 "env_steps": s.env_steps}
 
     def end_episode(self) -> None:

@@ -58,8 +58,6 @@ class LearnerService:
         self.lags: deque[int] = deque(maxlen=512)
         self.metrics: dict[str, float] = {}
         self._t0 = time.monotonic()
-        self._rate_mark = (time.monotonic(), 0, 0)
-        self._rate_marks: deque[tuple[float, int, int]] = deque()  # (time, updates, received)
         self.rates = {"updates_per_s": 0.0, "transitions_per_s": 0.0}
         self.redis_ok = True
         self.last_checkpoint: str | None = None
@@ -72,6 +70,9 @@ class LearnerService:
         self.resumed_meta: dict[str, Any] | None = None  # the checkpoint's meta when resumed (wirings read theirs)
         if resume:
             self._resume()
+        # (time, updates, received) at each report, over the last RATE_WINDOW_S: from the counters
+        # as restored, so a resumed learner's first rate is not its whole history
+        self._rate_marks: deque[tuple[float, int, int]] = deque([(time.monotonic(), self.updates, self.received)])
 
     # ------------------------------------------------------------------ counters
     @property
@@ -178,20 +179,18 @@ class LearnerService:
 
     def _report(self, force: bool = False) -> None:
         now = time.monotonic()
-        if now - self._rate_mark[0] < 1.0 and not force:
+        due = now - self._rate_marks[-1][0] >= 1.0
+        if not due and not force:
             return
-        if now - self._rate_mark[0] >= 1.0:
+        if due:
             # rates over the last RATE_WINDOW_S seconds, not the last report's 1 s: actors deliver in
             # bursts (chunks, back-pressure), so a 1 s window read 0.0 transitions/s most of the time
-            if not self._rate_marks:  # the first report: counters as restored (a resume starts high)
-                self._rate_marks.append((self._rate_mark[0], self.updates, self.received))
             self._rate_marks.append((now, self.updates, self.received))
             while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] >= RATE_WINDOW_S:
                 self._rate_marks.popleft()
             t0, u0, r0 = self._rate_marks[0]
             dt = max(1e-9, now - t0)
             self.rates = {"updates_per_s": (self.updates - u0) / dt, "transitions_per_s": (self.received - r0) / dt}
-            self._rate_mark = (now, self.updates, self.received)
         st = self.status()
         if self._tb is not None:
             for k in ("replay_size", "sigma_stage", "updates_per_s", "transitions_per_s", "policy_lag"):
