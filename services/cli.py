@@ -219,7 +219,7 @@ def risk_map_cmd(
 
 @app.command("reproduce")
 def reproduce_cmd(
-    profile: Annotated[str, typer.Option(help="full | quick | tiny")] = "full",
+    profile: Annotated[str, typer.Option(help="paper (1,000 episodes x 3 seeds) | full | quick | tiny")] = "full",
     quick: Annotated[bool, typer.Option("--quick", help="same as --profile quick: the whole pipeline, tiny budget")] = False,
     out: Annotated[Path | None, typer.Option(help="runs and evaluations; default runs/repro/<profile>")] = None,
     report: Annotated[Path | None, typer.Option(help="default docs/results.md (full) or <out>/results.md")] = None,

@@ -124,7 +124,7 @@ def test_cli_rejects_unknown_profile_and_stage(tmp_path):
     assert r.exit_code == 2 and "unknown stage 'plot'" in r.output
     r = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--stage", "eval", "--out", str(tmp_path)])
     assert r.exit_code == 2 and "train crar seed 0 first" in r.output
-    assert set(PROFILES) == {"full", "quick", "tiny"} and Path(tmp_path).exists()
+    assert set(PROFILES) == {"paper", "full", "quick", "tiny"} and Path(tmp_path).exists()
 
 
 def test_killing_reproduce_stops_its_runs_with_a_checkpoint(tmp_path):
@@ -167,3 +167,17 @@ def test_killing_reproduce_stops_its_runs_with_a_checkpoint(tmp_path):
     assert not alive, "training workers outlived the reproduce process"
     ckpts = sorted((run_dir(tmp_path, "td3", 0) / "checkpoints").glob("ckpt-*"))
     assert ckpts and read_meta(ckpts[-1])["episode"] >= 2  # written on the way out, not periodically
+
+
+def test_paper_profile_is_the_papers_budget_with_the_headline_runs_first():
+    from crar_common.reproduce.profiles import ALL_METHODS
+
+    p = PROFILES["paper"]
+    assert p.episodes == 1000 and all(p.seeds[m] == (0, 1, 2) for m in ALL_METHODS)
+    jobs = p.jobs()
+    assert len(jobs) == 27 and len(set(jobs)) == 27
+    # CRAR and TD3 with all three seeds come first, then DDPG, then the rest seed by seed
+    assert jobs[:6] == [("crar", 0), ("td3", 0), ("crar", 1), ("td3", 1), ("crar", 2), ("td3", 2)]
+    assert jobs[6:9] == [("ddpg", 0), ("ddpg", 1), ("ddpg", 2)]
+    assert jobs[9] == ("sesn", 0) and jobs[-1] == ("crar-d", 2)
+    assert p.checkpoint == "best" and p.also_checkpoint == "last"

@@ -39,10 +39,19 @@ class Profile:
     trajectory_scene: str = "density10"
     trajectory_index: int = 0
     workers: int = 2  # training / evaluation processes side by side (one torch thread each)
+    # the other checkpoint of each run, evaluated too and reported beside the tables ("" for none)
+    also_checkpoint: str = ""
+    # job order: "slow-first" (predictor-carrying variants first: the shortest total wall time) or
+    # "headline-first" (CRAR and TD3 seeds interleaved, then DDPG, then the rest by seed: an
+    # interrupted reproduction has the headline comparison first)
+    order: str = "slow-first"
 
     def jobs(self) -> list[tuple[str, int]]:
-        """(method, seed) training jobs, slowest first (predictor-carrying variants)."""
+        """(method, seed) training jobs in the profile's order."""
         jobs = [(m, s) for m, seeds in self.seeds.items() for s in seeds]
+        if self.order == "headline-first":
+            tier = {"crar": 0, "td3": 0, "ddpg": 1}
+            return sorted(jobs, key=lambda j: (tier.get(j[0], 2), j[1], ALL_METHODS.index(j[0])))
         slow = {"crar", "crar-rc", "crar-rs", "crar-sc", "crar-d"}
         return sorted(jobs, key=lambda j: (j[0] not in slow, j[1], ALL_METHODS.index(j[0])))
 
@@ -73,6 +82,22 @@ FULL = Profile(
     ablation_scenes=EVAL_SCENES,  # issue 7: every trained policy on the density sweep too
 )
 
+# The paper's budget (issue 14): 1,000 episodes (Sec. V), 3 seeds for every method, the shipped
+# training defaults (UTD 1, Table I's batch and widths). Rule fixed before any result was seen:
+# the tables evaluate each run's validation-selected checkpoint (`best`: validation every 25
+# episodes, 10 episodes of test env 1 with seeds 1000+, never the test seeds), the final
+# checkpoint is evaluated as well and reported beside them. Every method on every scene.
+PAPER = Profile(
+    name="paper",
+    episodes=1000,
+    seeds={m: (0, 1, 2) for m in ALL_METHODS},
+    train_overrides={"torch_threads": 1, "eval_every": 25, "eval_episodes": 10, "checkpoint_every": 25},
+    ablation_scenes=EVAL_SCENES,
+    checkpoint="best",
+    also_checkpoint="last",
+    order="headline-first",
+)
+
 QUICK = Profile(
     name="quick",
     episodes=6,
@@ -97,4 +122,4 @@ TINY = Profile(
     overhead_updates=3,
 )
 
-PROFILES = {p.name: p for p in (FULL, QUICK, TINY)}
+PROFILES = {p.name: p for p in (PAPER, FULL, QUICK, TINY)}

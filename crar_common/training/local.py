@@ -270,7 +270,7 @@ class LocalTrainer:
         agg = res["aggregate"]
         self.last_eval = {"episode": self.episode, **agg}
         self._log({"eval": self.last_eval})
-        if agg["SR"] > self.best_sr:
+        if agg["SR"] >= self.best_sr:  # a tie goes to the later (longer-trained) checkpoint
             self.best_sr = agg["SR"]
             self.save(name="best")
         return agg
