@@ -228,6 +228,8 @@ def reproduce_cmd(
     export: Annotated[Path | None, typer.Option(help="also write each method's seed-0 policy here (e.g. models)")] = None,
     archive_to: Annotated[Path | None, typer.Option("--archive", help="copy logs + evaluations (no checkpoints) here")] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
+    done_only: Annotated[bool, typer.Option("--done-only", help="evaluate, report, export and archive only the "
+                                            "finished runs (a reproduction still under way); no training")] = False,
 ) -> None:
     """Train every method, evaluate on test env 1/2 and the density sweep, write Tables II-V and Figs. 4, 6-8."""
     import logging
@@ -247,6 +249,11 @@ def reproduce_cmd(
     out = out or Path("runs/repro") / name
     report = report or (Path("docs/results.md") if name == "full" else out / "results.md")
     try:
+        if done_only:
+            from crar_common.reproduce.train import finished_profile
+
+            prof = finished_profile(prof, out)
+            stages = tuple(s for s in stages if s != "train")
         path = reproduce(prof, out, report, stages, progress=not no_progress, remeasure=remeasure)
     except KeyboardInterrupt:
         typer.echo(f"stopped; run the same command again to continue from {out}")
@@ -263,6 +270,39 @@ def reproduce_cmd(
         typer.echo(f"archived the report's inputs in {archive(prof, out, archive_to)}")
     if path is not None:
         typer.echo(f"wrote {path}")
+
+
+@app.command("models")
+def models_cmd(
+    directory: Annotated[Path, typer.Argument(help="where the shipped models are")] = Path("models"),
+) -> None:
+    """List the shipped models with their model cards (method, seed, budget, validation and test SR)."""
+    from crar_common.training import checkpoint as ckpt
+
+    found = sorted(p for p in directory.iterdir() if (p / "meta.json").exists()) if directory.is_dir() else []
+    if not found:
+        typer.echo(f"error: no models in {directory}", err=True)
+        raise typer.Exit(2)
+    typer.echo(f"{'model':<14} {'method':<9} {'seed':>4} {'episodes':>8} {'env steps':>10} {'train h':>7} "
+               f"{'val SR':>6} {'test1 SR':>8} {'test2 SR':>8}  profile")
+    for p in found:
+        meta = ckpt.read_meta(p, verify=False)
+        card = meta.get("card")
+        if card is None:  # an export without a card: what the checkpoint itself says
+            v = meta.get("config", {}).get("variant", {}).get("name", "?")
+            seed = meta.get("config", {}).get("train", {}).get("seed", "?")
+            typer.echo(f"{p.name:<14} {v:<9} {seed:>4} {meta.get('episode', '?'):>8} {meta.get('env_steps', '?'):>10} "
+                       f"{'?':>7} {'?':>6} {'?':>8} {'?':>8}  (no model card)")
+            continue
+        rows = card["test"]["rows"]
+
+        def cell(x, w):
+            return f"{x:>{w}.2f}" if isinstance(x, (int, float)) else f"{'-':>{w}}"
+
+        typer.echo(f"{p.name:<14} {card['method']:<9} {card['seed']:>4} {card['episodes']:>8} {card['env_steps']:>10,} "
+                   f"{cell((card['training_wall_s'] or 0) / 3600, 7)} {cell(card['validation']['best_sr'], 6)} "
+                   f"{cell(rows.get('test1', {}).get('SR'), 8)} {cell(rows.get('test2', {}).get('SR'), 8)}  "
+                   f"{card['profile']}")
 
 
 RedisOpt = Annotated[str | None, typer.Option(help="env CRAR_REDIS_URL")]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 
 import numpy as np
@@ -268,7 +269,7 @@ def test_action_mapping_round_trip() -> None:
 
 
 def test_inference_policy_matches_learner_and_explores_reproducibly() -> None:
-    learner = TD3Learner(SMALL, seed=2)
+    learner = TD3Learner(dataclasses.replace(SMALL, bf16=True), seed=2)
     pol = InferencePolicy(SMALL)
     pol.load_state_dict(learner.policy_state())
     obs = np.random.default_rng(0).random((4, 35), dtype=np.float32)
@@ -288,8 +289,18 @@ def test_inference_policy_matches_learner_and_explores_reproducibly() -> None:
     assert 0.0 <= e1[0] <= 2.0 and -2.0 <= e1[1] <= 2.0
     with pytest.raises(ValueError):
         pol.act(obs[0], explore_std=0.3)
+
     with pytest.raises(KeyError):
         pol.load_state_dict({**learner.policy_state(), "predictor.x": torch.zeros(1)})
+
+
+def test_bf16_auto_follows_the_hardware() -> None:
+    from crar_common.agents.td3 import native_bf16, use_bf16
+
+    native = bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    assert native_bf16("cpu") == native and use_bf16(None, "cpu") == native
+    assert use_bf16(True) and not use_bf16(False)
+    assert SMALL.bf16 is None and TD3Learner(SMALL, seed=0).actor.bf16 == native
 
 
 def test_inference_policy_with_predictor() -> None:

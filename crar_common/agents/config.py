@@ -59,8 +59,11 @@ class TD3Config:
     # chosen (issue 13): the hidden layers of the learner's networks under bf16 autocast, output
     #  layers, weights, gradients and Adam in fp32 (networks.run_mixed); with fused Adam a TD3
     #  update takes 8.3 ms instead of 11.1 on 1 thread, at equal learning (docs/DECISIONS.md
-    #  "Learner speed"). Acting and export are fp32.
-    bf16: bool = True
+    #  "Learner speed"). Acting and export are fp32. None (the default) = auto: bf16 only where
+    #  the hardware runs it natively (a CUDA device, or a CPU with AMX or AVX512-BF16); on a CPU
+    #  without them bf16 is emulated and a TD3 update took 2.9x as long as fp32 (session 5,
+    #  `bench/bench_learner_levers.py`), so there it is fp32. True / False force it.
+    bf16: bool | None = None
 
     def __post_init__(self) -> None:
         _as_tuple(self, "hidden")

@@ -79,6 +79,22 @@ def polyak_update(online: nn.Module, target: nn.Module, tau: float) -> None:
         p_t.lerp_(p, tau)
 
 
+def native_bf16(device: torch.device | str = "cpu") -> bool:
+    """Whether `device` runs bf16 matmuls natively (CUDA with bf16, or a CPU with AMX / AVX512-BF16)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    cpu = torch.cpu
+    return any(getattr(cpu, f, lambda: False)() for f in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
+def use_bf16(setting: bool | None, device: torch.device | str = "cpu") -> bool:
+    """TD3Config.bf16 resolved: True / False as given, None = where the hardware runs it natively."""
+    return native_bf16(device) if setting is None else bool(setting)
+
+
 class TD3Learner:
     """TD3 (``cfg.algo == "td3"``) or DDPG (``"ddpg"``: one critic, no smoothing, no delay).
 
@@ -101,8 +117,11 @@ class TD3Learner:
         self.critics.to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
+        self.bf16 = use_bf16(cfg.bf16, self.device)
+        log.info("TD3 learner on %s, hidden layers in %s (TD3Config.bf16=%s)", self.device,
+                 "bf16" if self.bf16 else "fp32", cfg.bf16)
         for net in (self.actor, self.actor_target, *self.critics, *self.critic_targets):
-            net.bf16 = cfg.bf16
+            net.bf16 = self.bf16
         # fused Adam: one kernel over all parameters; 0-16 % off a TD3 update here, never slower
         # by more than the noise (bench/bench_learner_levers.py, docs/DECISIONS.md)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)

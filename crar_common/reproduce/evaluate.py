@@ -24,10 +24,12 @@ log = logging.getLogger(__name__)
 ORCA = "orca"
 
 
-def run_checkpoint(out: Path, profile: Profile, method: str, seed: int) -> Path:
-    """The checkpoint of a run that the tables evaluate: the final one, or `best` on validation."""
+def run_checkpoint(out: Path, profile: Profile, method: str, seed: int, which: str | None = None) -> Path:
+    """The checkpoint of a run that the tables evaluate (`which` None: the profile's rule): the
+    final one (`last`), or `best` on validation."""
+    which = which or profile.checkpoint
     d = run_dir(out, method, seed) / "checkpoints"
-    path = d / "best" if profile.checkpoint == "best" else d / f"ckpt-{profile.episodes:06d}"
+    path = d / "best" if which == "best" else d / f"ckpt-{profile.episodes:06d}"
     if not (path / "meta.json").exists():
         raise FileNotFoundError(f"{path} is missing: train {method} seed {seed} first")
     return path
@@ -68,9 +70,18 @@ def _eval_one(policy: str, label: str, scene: str, episodes: int, seed: int, out
     return res["aggregate"]
 
 
+def also_label(method: str, seed: int, profile: Profile) -> str:
+    """The label of a run's other evaluated checkpoint (`profile.also_checkpoint`), e.g. crar-s0-last."""
+    return f"{method}-s{seed}-{profile.also_checkpoint}"
+
+
 def eval_jobs(out: Path, profile: Profile) -> list[tuple[str, str, str]]:
-    """(policy, label, scene) for every run of the profile and ORCA."""
+    """(policy, label, scene) for every run of the profile (both checkpoints where the profile has
+    `also_checkpoint`) and ORCA."""
     refs = [(ORCA, ORCA, ORCA)] + [(str(run_checkpoint(out, profile, m, s)), f"{m}-s{s}", m) for m, s in profile.jobs()]
+    if profile.also_checkpoint:
+        refs += [(str(run_checkpoint(out, profile, m, s, profile.also_checkpoint)), also_label(m, s, profile), m)
+                 for m, s in profile.jobs()]
     return [(p, label, sc) for sc in profile.eval_scenes for p, label, m in refs if sc in profile.scenes_for(m)]
 
 
@@ -101,9 +112,16 @@ def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
 
 def load_results(out: Path, profile: Profile) -> dict[tuple[str, str], dict]:
     """(label, scene) -> the stored evaluation JSON (needs no checkpoint: works on an archive)."""
-    labels = [(ORCA, ORCA)] + [(f"{m}-s{s}", m) for m, s in profile.jobs()]
     return {(lb, sc): json.loads(result_path(out, lb, sc).read_text())
-            for sc in profile.eval_scenes for lb, m in labels if sc in profile.scenes_for(m)}
+            for sc in profile.eval_scenes for lb, m in result_labels(profile) if sc in profile.scenes_for(m)}
+
+
+def result_labels(profile: Profile) -> list[tuple[str, str]]:
+    """(label, method) of every stored evaluation of a profile: ORCA, each run, each run's other checkpoint."""
+    labels = [(ORCA, ORCA)] + [(f"{m}-s{s}", m) for m, s in profile.jobs()]
+    if profile.also_checkpoint:
+        labels += [(also_label(m, s, profile), m) for m, s in profile.jobs()]
+    return labels
 
 
 def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: Path = Path("models")) -> str:
@@ -112,8 +130,8 @@ def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: P
     try:
         return str(run_checkpoint(out, profile, method, seed))
     except FileNotFoundError:
-        exported = models / f"{method}-s{seed}"
         want = json.loads(result_path(out, f"{method}-s{seed}", profile.eval_scenes[0]).read_text())["policy_id"]
-        if (exported / "meta.json").exists() and policy_id(exported) == want:
-            return str(exported)
+        for exported in (models / f"{method}-s{seed}", models / method):
+            if (exported / "meta.json").exists() and policy_id(exported) == want:
+                return str(exported)
         raise

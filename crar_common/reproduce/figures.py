@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 
 from crar_common.reproduce.evaluate import ORCA, figure_policy  # noqa: E402
 from crar_common.reproduce.profiles import Profile  # noqa: E402
-from crar_common.reproduce.train import run_dir  # noqa: E402
+from crar_common.reproduce.train import run_dir, shown_seed  # noqa: E402
 
 LABELS = {"crar": "CRAR", "td3": "TD3", "ddpg": "DDPG", "sesn": "SESN*", "o-td3": "O-TD3*", "crar-rc": "CRAR-RC",
           "crar-rs": "CRAR-RS", "crar-sc": "CRAR-SC", "crar-d": "CRAR-D", ORCA: "ORCA"}
@@ -74,7 +74,7 @@ def figure7(out: Path, profile: Profile, dest: Path, models: Path = Path("models
 
     scene = load_scene(profile.trajectory_scene)
     seed = episode_seed(profile.eval_seed, profile.trajectory_index)
-    runs = [(ORCA, ORCA)] + [(m, figure_policy(out, profile, m, profile.seeds[m][0], models)) for m in profile.methods]
+    runs = [(ORCA, ORCA)] + [(m, figure_policy(out, profile, m, shown_seed(out, profile, m), models)) for m in profile.methods]
     sx, sy = scene.size
     fig, ax = plt.subplots(figsize=(8, 8 * sy / sx * 0.85 + 0.8), dpi=110)
     spec = None
@@ -126,5 +126,31 @@ def figure4(out: Path, profile: Profile, dest: Path, models: Path = Path("models
     """Risk heatmap with the corrected path, driven by the seed-0 CRAR policy in test env 2."""
     from crar_common.risk_map import render_risk_map
 
-    policy = figure_policy(out, profile, "crar", profile.seeds["crar"][0], models)
+    policy = figure_policy(out, profile, "crar", shown_seed(out, profile, "crar"), models)
     return render_risk_map(dest, "test2", profile.eval_seed, 0, 40, policy)
+
+
+def figure_walltime(out: Path, profile: Profile, dest: Path, methods: tuple[str, ...] = ("crar", "td3")) -> Path:
+    """Test env 1 success rate against training wall time: each run's validation results (10
+    episodes of test env 1, validation seeds 1000+, never the test seeds) at the wall time the run
+    had trained when it was validated (`wall_s`, kept across resumes)."""
+    from crar_common.reproduce.train import validations
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
+    for m in methods:
+        if m not in profile.seeds:
+            continue
+        for i, s in enumerate(profile.seeds[m]):
+            v = validations(out, m, s)
+            if not v:
+                continue
+            t = np.array([r["wall_s"] for r in v]) / 60.0
+            sr = np.array([r["SR"] for r in v])
+            ax.plot(t, _smooth(sr, 1), "-o", ms=2.5, lw=1.1, color=COLORS[m], alpha=0.85,
+                    ls=("-", "--", ":")[i % 3], label=f"{LABELS[m]} seed {s}")
+    ax.set(xlabel="training wall time [min] (one torch thread, two runs side by side)",
+           ylabel="test env 1 SR (validation, 10 episodes)", ylim=(-0.03, 1.03),
+           title="Success rate on test env 1 against training wall time")
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3)
+    return _save(fig, dest)

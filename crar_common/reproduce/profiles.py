@@ -45,6 +45,9 @@ class Profile:
     # "headline-first" (CRAR and TD3 seeds interleaved, then DDPG, then the rest by seed: an
     # interrupted reproduction has the headline comparison first)
     order: str = "slow-first"
+    # which seed of a method `models/` ships and the figures drive: "first" (its first seed) or
+    # "validation" (the best validation score, `train.shown_seed`; never the test seeds)
+    shown: str = "first"
 
     def jobs(self) -> list[tuple[str, int]]:
         """(method, seed) training jobs in the profile's order."""
@@ -96,6 +99,7 @@ PAPER = Profile(
     checkpoint="best",
     also_checkpoint="last",
     order="headline-first",
+    shown="validation",
 )
 
 QUICK = Profile(

@@ -17,7 +17,7 @@ from crar_common.overhead import PAPER_TABLE_II, TABLE_II_COLUMNS
 from crar_common.reproduce.evaluate import ORCA
 from crar_common.reproduce.figures import LABELS
 from crar_common.reproduce.paper import PAPER
-from crar_common.reproduce.profiles import Profile
+from crar_common.reproduce.profiles import ALL_METHODS, Profile
 from crar_common.reproduce.train import run_config, run_dir
 
 TABLES = {  # table -> (scenes, methods in the paper's row order)
@@ -128,8 +128,130 @@ def convergence(out: Path, profile: Profile, level: float = 0.9) -> str:
     return "\n".join(rows)
 
 
+def switch_off_episode(out: Path, method: str, seed: int) -> int | None:
+    """The first training episode after which the k_eta gate kept the correction off to the end of
+    the run (None: still on at the end, or a variant without correction)."""
+    on: dict[int, bool] = {}
+    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if "episode" in r and "correction_on" in r and not r.get("refill"):
+            on[r["episode"]] = r["correction_on"]
+    eps = sorted(on)
+    if not eps or on[eps[-1]]:
+        return None
+    last_on = max((e for e in eps if on[e]), default=0)
+    return last_on + 1
+
+
+def k_eta_md(out: Path, profile: Profile) -> str:
+    rows = ["| run | episode at which the k_eta gate switched the correction off (paper: about 100) |", "|---|---|"]
+    for m in profile.methods:
+        if not run_config(profile, m, 0).variant.correction:
+            continue
+        for s in profile.seeds[m]:
+            e = switch_off_episode(out, m, s)
+            rows.append(f"| {LABELS[m]} seed {s} | {'still on at the end' if e is None else e} |")
+    return "\n".join(rows)
+
+
+def first_episode_at(out: Path, method: str, seed: int, level: float = 0.9) -> int | None:
+    """First episode (>= 20) at which the 20-episode training success rate reaches `level`."""
+    eps = {}
+    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if "success_rate_20" in r:
+            eps[r["episode"]] = r
+    return next((e for e in sorted(eps) if e >= 20 and eps[e]["success_rate_20"] >= level), None)
+
+
+def convergence_summary(out: Path, profile: Profile, level: float = 0.9) -> str:
+    """Mean and spread over seeds of the first episode at `level` (seeds that never reach it counted apart)."""
+    rows = [f"| method | first episode at training SR >= {level:.1f}: mean ± std (min-max) | seeds that reached it |",
+            "|---|---|---|"]
+    for m in profile.methods:
+        hits = [first_episode_at(out, m, s, level) for s in profile.seeds[m]]
+        got = np.array([h for h in hits if h is not None], dtype=float)
+        if len(got):
+            spread = f" ± {got.std(ddof=1):.0f}" if len(got) > 1 else ""
+            cell = f"{got.mean():.0f}{spread} ({got.min():.0f}-{got.max():.0f})"
+        else:
+            cell = "never"
+        rows.append(f"| {LABELS[m]} | {cell} | {len(got)} of {len(hits)} |")
+    return "\n".join(rows)
+
+
+def checkpoints_md(results: dict, profile: Profile) -> str:
+    """SR of each run's tables checkpoint beside its other checkpoint, per scene."""
+    from crar_common.reproduce.evaluate import also_label
+
+    a, b = profile.checkpoint, profile.also_checkpoint
+    rows = ["| run | " + " | ".join(f"{sc} {a} / {b}" for sc in profile.eval_scenes) + " |",
+            "|---|" + "---|" * len(profile.eval_scenes)]
+    for m, s in sorted(profile.jobs(), key=lambda j: (ALL_METHODS.index(j[0]), j[1])):
+        cells = []
+        for sc in profile.eval_scenes:
+            if sc not in profile.scenes_for(m):
+                cells.append("-")
+                continue
+            x = results[(f"{m}-s{s}", sc)]["aggregate"]["SR"]
+            y = results[(also_label(m, s, profile), sc)]["aggregate"]["SR"]
+            cells.append(f"{x:.2f} / {y:.2f}")
+        rows.append(f"| {LABELS[m]} seed {s} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def _mean_sr(results: dict, profile: Profile, method: str, scene: str) -> float | None:
+    if method != ORCA and (method not in profile.seeds or scene not in profile.scenes_for(method)):
+        return None
+    if scene not in profile.eval_scenes:
+        return None
+    return seed_stats(results, profile, method, scene)["SR"][0]
+
+
+def targets_md(results: dict, profile: Profile) -> str:
+    """Each of issue 14's targets, reached or missed, from the numbers above (the reasons for a miss
+    are measured and written in the findings)."""
+    def sr(m, sc):
+        return _mean_sr(results, profile, m, sc)
+
+    def mark(ok):
+        return "n/a (not trained yet)" if ok is None else ("**reached**" if ok else "**missed**")
+
+    def fmt(x):
+        return "-" if x is None else f"{x:.2f}"
+
+    lines = []
+    for sc, paper, ours in (("test1", 0.95, 0.97), ("test2", 0.79, 0.90)):
+        x = sr("crar", sc)
+        lines.append(f"- CRAR SR on {sc} ≥ {paper:.2f} (paper): {fmt(x)}: {mark(None if x is None else x >= paper)}; "
+                     f"our aim {ours:.2f}: {mark(None if x is None else x >= ours)}")
+    for sc in ("test1", "test2"):
+        c, t, d = sr("crar", sc), sr("td3", sc), sr("ddpg", sc)
+        ok = None if None in (c, t, d) else (c > t > d)
+        lines.append(f"- ordering CRAR > TD3 > DDPG on {sc}: {fmt(c)} / {fmt(t)} / {fmt(d)}: {mark(ok)}")
+    for sc in ("test2", "density0", "density5", "density10"):
+        c, o = sr("crar", sc), sr(ORCA, sc)
+        ok = None if None in (c, o) else c > o
+        lines.append(f"- CRAR above ORCA on {sc}: {fmt(c)} vs {fmt(o)}: {mark(ok)}")
+    return "\n".join(lines)
+
+
+def progress_md(out: Path, profile: Profile) -> str:
+    """Which runs of the planned profile this report covers (all, or the finished ones so far)."""
+    from crar_common.reproduce.profiles import PROFILES
+
+    planned = PROFILES.get(profile.name, profile).jobs()
+    have = set(profile.jobs())
+    missing = [f"{m}-s{s}" for m, s in planned if (m, s) not in have]
+    if not missing:
+        return f"All {len(planned)} planned runs of the profile are finished and reported."
+    return (f"**{len(have)} of the profile's {len(planned)} runs are finished; this report covers those.** "
+            f"Not yet trained (they continue with the same command, in this order): {', '.join(missing)}. "
+            "Tables list the number of seeds per method.")
+
+
 def budget_md(out: Path, profile: Profile) -> str:
-    cfg = run_config(profile, "crar", 0)
+    cfg = run_config(profile, *profile.jobs()[0])
     t, td3 = cfg.train, cfg.td3
     done = [json.loads((run_dir(out, m, s) / "done.json").read_text()) for m, s in profile.jobs()]
     wall = sum(d["wall_s"] for d in done)
@@ -201,6 +323,12 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
         + ("".join(f" {LABELS[m]} is a labelled approximation: {run_config(profile, m, 0).variant.approximation}."
                    for m in approx)),
         "",
+        progress_md(out, profile),
+        "",
+        "## Targets",
+        "",
+        targets_md(results, profile),
+        "",
         "## Budget",
         "",
         budget_md(out, profile),
@@ -208,6 +336,12 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
         "## Convergence on the training scene",
         "",
         convergence(out, profile),
+        "",
+        convergence_summary(out, profile),
+        "",
+        "## The k_eta gate",
+        "",
+        k_eta_md(out, profile),
         "",
         "## Table II: per-step overhead",
         "",
@@ -223,6 +357,10 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
             parts += ["", f"### ({'abc'[i]}) {SCENE_TITLES.get(sc, sc)}", "", table_md(results, profile, table, sc)]
     parts += ["", "## Success rate of every run", "",
               per_seed_sr(results, profile, profile.eval_scenes), "",
+              *([f"## The {profile.checkpoint} and the {profile.also_checkpoint} checkpoint of every run", "",
+                 f"SR of the checkpoint the tables use ({profile.checkpoint}) / the other ({profile.also_checkpoint}),"
+                 f" same test episodes.", "", checkpoints_md(results, profile), ""]
+                if profile.also_checkpoint else []),
               "ORCA: " + ", ".join(f"{sc} {results[(ORCA, sc)]['aggregate']['SR']:.2f}" for sc in profile.eval_scenes),
               "", "## Collisions by what was hit", "",
               collisions_md(results, profile, tuple(sc for sc in ("test1", "test2") if sc in profile.eval_scenes)),
@@ -231,8 +369,9 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
                         "policy, test env 2, step 40)",
                 "fig6": "Fig. 6: training reward per episode, mean over seeds, min-max band",
                 "fig7": "Fig. 7: trajectories of every method in one episode of the 10-pedestrian / 20-obstacle scene",
-                "fig8": "Fig. 8: path curvature and safety distance over successful test episodes"}
-    for k in ("fig6", "fig7", "fig8", "fig4"):
+                "fig8": "Fig. 8: path curvature and safety distance over successful test episodes",
+                "walltime": "Test env 1 SR (validation episodes) against training wall time, CRAR and TD3"}
+    for k in ("fig6", "fig7", "fig8", "fig4", "walltime"):
         if k in rel:
             parts += [f"![{captions[k]}]({rel[k]})", "", f"*{captions[k]}.*", ""]
     notes = dest.with_name(dest.stem + "_findings.md")  # hand-written reading of the numbers, kept on regeneration

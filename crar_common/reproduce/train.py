@@ -15,6 +15,7 @@ import signal
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -41,6 +42,47 @@ def is_done(out: Path, profile: Profile, method: str, seed: int) -> bool:
         return json.loads(f.read_text())["config_hash"] == run_config(profile, method, seed).hash
     except (OSError, ValueError, KeyError):
         return False
+
+
+def finished_profile(profile: Profile, out: Path) -> Profile:
+    """The profile cut down to its finished runs (a run with a matching done.json), for evaluating
+    and reporting a reproduction that is still under way; the report lists what is missing."""
+    seeds = {m: tuple(s for s in ss if is_done(out, profile, m, s)) for m, ss in profile.seeds.items()}
+    seeds = {m: ss for m, ss in seeds.items() if ss}
+    if not seeds:
+        raise FileNotFoundError(f"no finished run of the {profile.name} profile in {out}: train first")
+    return replace(profile, seeds=seeds)
+
+
+def validations(out: Path, method: str, seed: int) -> list[dict]:
+    """A run's validation results in episode order (the `eval` records of its metrics.jsonl, a
+    resumed run's repeats dropped), each with the training wall time at that episode (`wall_s`)."""
+    evals: dict[int, dict] = {}
+    wall: dict[int, float] = {}
+    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if "eval" in r:
+            evals[r["eval"]["episode"]] = r["eval"]
+        elif "episode" in r and "wall_s" in r:
+            wall[r["episode"]] = r["wall_s"]
+    return [{**evals[e], "wall_s": wall.get(e, float("nan"))} for e in sorted(evals)]
+
+
+def validation_score(out: Path, method: str, seed: int) -> tuple[float, float]:
+    """(best validation SR, mean validation SR) of a run: what picks the seed that `models/` ships
+    (-inf, -inf for a run without validation)."""
+    srs = [v["SR"] for v in validations(out, method, seed)]
+    return (max(srs), sum(srs) / len(srs)) if srs else (float("-inf"), float("-inf"))
+
+
+def shown_seed(out: Path, profile: Profile, method: str) -> int:
+    """The seed of a method that `models/` ships and the figures drive: its first seed, or (profile
+    `shown="validation"`) the one whose validation score is best (best SR, then mean SR, then the
+    lowest seed). Never chosen on the test seeds."""
+    seeds = profile.seeds[method]
+    if profile.shown != "validation":
+        return seeds[0]
+    return max(seeds, key=lambda s: (*validation_score(out, method, s), -s))
 
 
 def episodes_done(out: Path, method: str, seed: int) -> int:
