@@ -226,7 +226,11 @@ def reproduce_cmd(
     stage: Annotated[list[str] | None, typer.Option(help="train | eval | overhead | report (repeatable; default all)")] = None,
     remeasure: Annotated[bool, typer.Option(help="measure Table II again even if stored")] = False,
     export: Annotated[Path | None, typer.Option(help="also write each method's seed-0 policy here (e.g. models)")] = None,
-    archive_to: Annotated[Path | None, typer.Option("--archive", help="copy logs + evaluations (no checkpoints) here")] = None,
+    archive_to: Annotated[Path | None, typer.Option("--archive", help="archive here (logs, evaluations, weights-only "
+                                                    "checkpoints for the paper profile): finished runs found there are "
+                                                    "imported, and each run is archived as it finishes")] = None,
+    commit: Annotated[bool, typer.Option("--commit", help="with --archive: git-commit the archive as each run "
+                                         "finishes (only the archive's files)")] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
     done_only: Annotated[bool, typer.Option("--done-only", help="evaluate, report, export and archive only the "
                                             "finished runs (a reproduction still under way); no training")] = False,
@@ -250,11 +254,15 @@ def reproduce_cmd(
     report = report or (Path("docs/results.md") if name == "full" else out / "results.md")
     try:
         if done_only:
+            from crar_common.reproduce.pipeline import import_archive
             from crar_common.reproduce.train import finished_profile
 
+            if archive_to is not None and archive_to.resolve() != out.resolve():
+                import_archive(prof, archive_to, out)
             prof = finished_profile(prof, out)
             stages = tuple(s for s in stages if s != "train")
-        path = reproduce(prof, out, report, stages, progress=not no_progress, remeasure=remeasure)
+        path = reproduce(prof, out, report, stages, progress=not no_progress, remeasure=remeasure,
+                         archive_to=archive_to, commit=commit)
     except KeyboardInterrupt:
         typer.echo(f"stopped; run the same command again to continue from {out}")
         raise typer.Exit(130) from None
@@ -266,8 +274,12 @@ def reproduce_cmd(
 
         for p in export_models(prof, out, export, tuple(m for m in ALL_METHODS if m in prof.seeds)):
             typer.echo(f"exported {p}")
-    if archive_to is not None:
+    if archive_to is not None and archive_to.resolve() != out.resolve():
         typer.echo(f"archived the report's inputs in {archive(prof, out, archive_to)}")
+        if commit:
+            from crar_common.reproduce.pipeline import commit_archive
+
+            commit_archive(archive_to, f"reproduce ({prof.name}): the archive after {', '.join(stages)}")
     if path is not None:
         typer.echo(f"wrote {path}")
 

@@ -181,3 +181,91 @@ def test_paper_profile_is_the_papers_budget_with_the_headline_runs_first():
     assert jobs[6:9] == [("ddpg", 0), ("ddpg", 1), ("ddpg", 2)]
     assert jobs[9] == ("sesn", 0) and jobs[-1] == ("crar-d", 2)
     assert p.checkpoint == "best" and p.also_checkpoint == "last"
+
+
+# the paper profile's rules on the tiny budget: best checkpoint in the tables and last beside,
+# a seed chosen on validation, weights-only checkpoints in the archive
+TINY_PAPER = replace(TINY, checkpoint="best", also_checkpoint="last", shown="validation", archive_checkpoints=True,
+                     order="headline-first",
+                     train_overrides={**TINY.train_overrides, "eval_every": 1, "eval_episodes": 1})
+
+
+def _git(repo: Path, *args: str) -> str:
+    import subprocess
+
+    return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, check=True).stdout
+
+
+def test_runs_are_archived_and_committed_as_they_finish_and_a_new_session_imports_them(tmp_path, monkeypatch):
+    for k in ("GIT_AUTHOR_NAME", "GIT_COMMITTER_NAME", "GIT_AUTHOR_EMAIL", "GIT_COMMITTER_EMAIL"):
+        monkeypatch.setenv(k, "t@t" if "EMAIL" in k else "t")
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    _git(repo, "init", "-q")
+    _git(repo, "commit", "-q", "--allow-empty", "-m", "root")
+    (repo / "other.txt").write_text("staged elsewhere")
+    _git(repo, "add", "other.txt")  # someone else's staged work: the archive commits must not take it
+    arch = repo / "archive"
+    out = tmp_path / "session1"
+    part = replace(TINY_PAPER, seeds={"crar": (0,), "td3": (0,)})  # 2 of the 3 planned runs this "session"
+    reproduce(part, out, tmp_path / "r.md", stages=("train",), progress=False, archive_to=arch, commit=True)
+    log = _git(repo, "log", "--format=%s")
+    assert log.count("trained, evaluated, archived") == 2  # one commit per finished run
+    committed = _git(repo, "show", "--name-only", "--format=", "HEAD~1", "HEAD").split()
+    assert "other.txt" not in committed and "other.txt" in _git(repo, "diff", "--cached", "--name-only")
+    for m in ("crar", "td3"):
+        rd = run_dir(arch, m, 0)
+        assert (rd / "done.json").exists() and (rd / "metrics.jsonl").exists()
+        for which in ("best", "ckpt-000002"):
+            meta = read_meta(rd / "checkpoints" / which)  # verified: weights-only, checksums intact
+            assert set(meta["files"]) == {"weights.safetensors"}
+        # the archived weights are the evaluated ones, byte for byte
+        for label, which in ((f"{m}-s0", "best"), (f"{m}-s0-last", "ckpt-000002")):
+            res = json.loads(result_path(arch, label, "test1").read_text())
+            assert res["policy_id"] == policy_id(rd / "checkpoints" / which)
+    assert result_path(arch, ORCA, "test1").exists()
+
+    # a new session: a fresh out dir, the archive from git; finished runs are imported, not retrained
+    out2 = tmp_path / "session2"
+    from crar_common.reproduce.pipeline import import_archive
+    from crar_common.reproduce.train import finished_profile
+
+    assert sorted(import_archive(TINY_PAPER, arch, out2)) == [("crar", 0), ("td3", 0)]
+    done = finished_profile(TINY_PAPER, out2)
+    assert done.seeds == {"crar": (0,), "td3": (0,)}
+    before = {p: p.stat().st_mtime_ns for p in (out2 / "eval").rglob("*.json")}
+    report = tmp_path / "r2" / "results.md"
+    reproduce(done, out2, report, stages=("eval", "report"), progress=False)
+    assert {p: p.stat().st_mtime_ns for p in (out2 / "eval").rglob("*.json")} == before  # nothing re-evaluated
+    text = report.read_text()
+    assert "2 of the profile's 3 runs are finished" in text and "crar-s1" in text
+    assert "## Targets" in text and "| test1 best / last |" in text
+    assert "switched the correction off" in text and (report.parent / "figures" / "repro-tiny" / "walltime_sr.png").exists()
+
+    # the shipped models: the validation-picked seed, a model card, `crar models`, --policy models/crar
+    models = tmp_path / "models"
+    written = export_models(done, out2, models, ("crar", "td3"))
+    assert [p.name for p in written] == ["crar", "td3"]
+    card = read_meta(models / "crar")["card"]
+    assert card["method"] == "crar" and card["seed"] == 0 and card["episodes"] == 2
+    assert set(card["test"]["rows"]) == {"test1"} and card["validation"]["evaluations"] == 2
+    assert "# Model `crar` (seed 0)" in (models / "crar" / "MODEL.md").read_text()
+    r = CliRunner().invoke(app, ["models", str(models)])
+    assert r.exit_code == 0 and "crar" in r.output and "td3" in r.output, r.output
+    from crar_common.evaluation import make_policy
+
+    assert make_policy(str(models / "crar")).cfg.variant.name == "crar"
+
+
+def test_shown_seed_is_the_best_validation_score(tmp_path):
+    from crar_common.reproduce.train import shown_seed
+
+    for s, srs in ((0, [0.2, 0.6]), (1, [0.6, 0.9]), (2, [0.9, 0.3])):
+        rd = run_dir(tmp_path, "crar", s)
+        rd.mkdir(parents=True)
+        rd.joinpath("metrics.jsonl").write_text("".join(
+            json.dumps({"eval": {"episode": 25 * (i + 1), "SR": sr}}) + "\n" for i, sr in enumerate(srs)))
+    prof = replace(TINY_PAPER, seeds={"crar": (0, 1, 2)})
+    # seeds 1 and 2 both reach 0.9; seed 1's mean (0.75) beats seed 2's (0.6)
+    assert shown_seed(tmp_path, prof, "crar") == 1
+    assert shown_seed(tmp_path, replace(prof, shown="first"), "crar") == 0

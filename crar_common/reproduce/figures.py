@@ -146,7 +146,7 @@ def figure_walltime(out: Path, profile: Profile, dest: Path, methods: tuple[str,
                 continue
             t = np.array([r["wall_s"] for r in v]) / 60.0
             sr = np.array([r["SR"] for r in v])
-            ax.plot(t, _smooth(sr, 1), "-o", ms=2.5, lw=1.1, color=COLORS[m], alpha=0.85,
+            ax.plot(t, sr, marker="o", ms=2.5, lw=1.1, color=COLORS[m], alpha=0.85,
                     ls=("-", "--", ":")[i % 3], label=f"{LABELS[m]} seed {s}")
     ax.set(xlabel="training wall time [min] (one torch thread, two runs side by side)",
            ylabel="test env 1 SR (validation, 10 episodes)", ylim=(-0.03, 1.03),

@@ -99,7 +99,7 @@ def card_md(card: dict) -> str:
     for sc, row in t["rows"].items():
         lines.append(f"| {sc} | " + " | ".join(f"{row[c]:.2f}" for c in TABLE_COLUMNS) + " |")
     lines += ["", f"Use: `crar eval --policy models/{card['name']} --scene test1`, or serve it with the API "
-                  f"(`CRAR_POLICY=models/{card['name']}`)."]
+                  f"(`CRAR_CHECKPOINT=models/{card['name']}`)."]
     return "\n".join(lines) + "\n"
 
 
@@ -125,41 +125,149 @@ def export_models(profile: Profile, out: Path, dest: Path, methods: tuple[str, .
     return written
 
 
-def archive(profile: Profile, out: Path, dest: Path) -> Path:
-    """Copy what the report is made from (training logs, run summaries, evaluation JSONs, Table II),
-    without checkpoints or replay, so that `crar reproduce --stage report --out <dest>` rebuilds
-    the tables and figures on a fresh clone (figures drive the exported `models/<method>-s0`)."""
+def archive_checkpoint(src: Path, dest: Path) -> Path:
+    """A weights-only copy of a checkpoint (no optimiser state, no replay): the weights file byte
+    for byte, so its sha256, the evaluations' `policy_id`, stays the same."""
     import shutil
 
-    from crar_common.reproduce.evaluate import result_labels, result_path
-    from crar_common.reproduce.train import run_dir
-
-    for m, s in profile.jobs():
-        for name in ("metrics.jsonl", "done.json", "config.json"):
-            src = run_dir(out, m, s) / name
-            (run_dir(dest, m, s)).mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, run_dir(dest, m, s) / name)
-    for label, m in result_labels(profile):
-        for sc in profile.scenes_for(m):
-            target = result_path(dest, label, sc)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(result_path(out, label, sc), target)
-    shutil.copy2(out / "overhead.json", dest / "overhead.json")
+    meta = json.loads((src / "meta.json").read_text())
+    meta["files"] = {"weights.safetensors": meta["files"]["weights.safetensors"]}
+    meta["archived_from"] = str(src)
+    tmp = dest.with_name(dest.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    shutil.copy2(src / "weights.safetensors", tmp / "weights.safetensors")
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+    shutil.rmtree(dest, ignore_errors=True)
+    tmp.rename(dest)
+    ckpt.read_meta(dest)  # verify
     return dest
 
 
+def archive_run(profile: Profile, out: Path, dest: Path, method: str, seed: int) -> None:
+    """One finished run into the archive: its logs and summary, weights-only copies of the
+    checkpoints the report evaluates (where the run has them), and its evaluation JSONs."""
+    import shutil
+
+    from crar_common.reproduce.evaluate import also_label, result_path, run_checkpoint
+    from crar_common.reproduce.train import run_dir
+
+    src_dir, dst_dir = run_dir(out, method, seed), run_dir(dest, method, seed)
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    for name in ("metrics.jsonl", "done.json", "config.json"):
+        shutil.copy2(src_dir / name, dst_dir / name)
+    if profile.archive_checkpoints:
+        for which in {profile.checkpoint, profile.also_checkpoint} - {""}:
+            try:
+                src = run_checkpoint(out, profile, method, seed, which)
+            except FileNotFoundError:
+                continue  # already an archive without it
+            if src.resolve() != (dst_dir / "checkpoints" / src.name).resolve():
+                archive_checkpoint(src, dst_dir / "checkpoints" / src.name)
+    labels = [f"{method}-s{seed}"] + ([also_label(method, seed, profile)] if profile.also_checkpoint else [])
+    for label in labels:
+        for sc in profile.scenes_for(method):
+            f = result_path(out, label, sc)
+            if f.exists() and f.resolve() != result_path(dest, label, sc).resolve():
+                result_path(dest, label, sc).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(f, result_path(dest, label, sc))
+
+
+def archive(profile: Profile, out: Path, dest: Path) -> Path:
+    """Copy what the report is made from (training logs, run summaries, evaluation JSONs, Table II;
+    for a profile with `archive_checkpoints`, weights-only copies of the evaluated checkpoints),
+    without optimiser state or replay, so that `crar reproduce --stage report --out <dest>`
+    rebuilds the tables and figures on a fresh clone (without archived checkpoints, figures drive
+    the exported `models/`)."""
+    import shutil
+
+    from crar_common.reproduce.evaluate import ORCA, result_path
+
+    for m, s in profile.jobs():
+        archive_run(profile, out, dest, m, s)
+    for sc in profile.eval_scenes:
+        target = result_path(dest, ORCA, sc)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if result_path(out, ORCA, sc).resolve() != target.resolve():
+            shutil.copy2(result_path(out, ORCA, sc), target)
+    if (out / "overhead.json").exists() and (out / "overhead.json").resolve() != (dest / "overhead.json").resolve():
+        shutil.copy2(out / "overhead.json", dest / "overhead.json")
+    return dest
+
+
+def import_archive(profile: Profile, archive_dir: Path, out: Path) -> list[tuple[str, int]]:
+    """Runs finished in an archive (an earlier session's, committed) but absent from `out`: copied
+    into `out`, so that training skips them and evaluation keeps their results. Returns them."""
+    import shutil
+
+    from crar_common.reproduce.evaluate import result_labels
+    from crar_common.reproduce.train import is_done, run_dir
+
+    got = []
+    for m, s in profile.jobs():
+        if is_done(out, profile, m, s) or not is_done(archive_dir, profile, m, s):
+            continue
+        shutil.rmtree(run_dir(out, m, s), ignore_errors=True)
+        shutil.copytree(run_dir(archive_dir, m, s), run_dir(out, m, s))
+        got.append((m, s))
+    for label, _ in result_labels(profile):
+        src = archive_dir / "eval" / label
+        if src.is_dir() and not (out / "eval" / label).exists():
+            shutil.copytree(src, out / "eval" / label)
+    return got
+
+
+def commit_archive(dest: Path, message: str) -> bool:
+    """`git add` + `git commit` of the archive directory alone (other staged work untouched);
+    False (logged) where it is not in a git work tree or git fails."""
+    import subprocess
+
+    top = subprocess.run(["git", "-C", str(dest), "rev-parse", "--show-toplevel"], capture_output=True, text=True)
+    if top.returncode != 0:
+        log.warning("archive %s is not in a git work tree: not committed", dest)
+        return False
+    for cmd in (["git", "-C", str(dest), "add", "--", "."],
+                ["git", "-C", str(dest), "commit", "-q", "-m", message, "--", "."]):
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0 and "nothing to commit" not in r.stdout + r.stderr:
+            log.warning("%s failed: %s", " ".join(cmd), (r.stderr or r.stdout).strip())
+            return False
+    log.info("committed %s: %s", dest, message)
+    return True
+
+
 def reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...] = STAGES, progress: bool = True,
-              remeasure: bool = False, models: Path = Path("models")) -> Path | None:
-    """Run the stages; `models` is where figures find exported policies when `out` is an archive."""
+              remeasure: bool = False, models: Path = Path("models"), archive_to: Path | None = None,
+              commit: bool = False) -> Path | None:
+    """Run the stages; `models` is where figures find exported policies when `out` is an archive.
+    With `archive_to`, runs finished there are imported first, and each run that finishes
+    training is evaluated and archived at once (and committed with `commit`), so that an
+    interruption loses no finished run."""
     with DirLock(out, "crar reproduce"):
-        return _reproduce(profile, out, report, stages, progress, remeasure, models)
+        return _reproduce(profile, out, report, stages, progress, remeasure, models, archive_to, commit)
 
 
 def _reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...], progress: bool, remeasure: bool,
-               models: Path) -> Path | None:
+               models: Path, archive_to: Path | None = None, commit: bool = False) -> Path | None:
+    from dataclasses import replace
+
     t0 = time.perf_counter()
+    on_done = None
+    if archive_to is not None and archive_to.resolve() != out.resolve():
+        got = import_archive(profile, archive_to, out)
+        if got:
+            log.info("imported %d finished runs from %s: %s", len(got), archive_to,
+                     ", ".join(f"{m}-s{s}" for m, s in got))
+
+        def on_done(m: str, s: int) -> None:  # evaluate, archive and commit one finished run
+            one = replace(profile, seeds={m: (s,)}, workers=1)
+            evaluate_all(one, out, progress=False)
+            archive_run(profile, out, archive_to, m, s)
+            archive(replace(profile, seeds={}), out, archive_to)  # ORCA's evaluations (and Table II, if measured)
+            if commit:
+                commit_archive(archive_to, f"reproduce ({profile.name}): {m} seed {s} trained, evaluated, archived")
     if "train" in stages:
-        train_all(profile, out, progress)
+        train_all(profile, out, progress, on_done=on_done)
         log.info("train stage done after %.0f s", time.perf_counter() - t0)
     if "eval" in stages:
         evaluate_all(profile, out, progress)

@@ -48,6 +48,9 @@ class Profile:
     # which seed of a method `models/` ships and the figures drive: "first" (its first seed) or
     # "validation" (the best validation score, `train.shown_seed`; never the test seeds)
     shown: str = "first"
+    # the archive (`crar reproduce --archive`) keeps weights-only copies of the evaluated
+    # checkpoints (about 0.45 MB each), so it is itself an `--out` that eval and report accept
+    archive_checkpoints: bool = False
 
     def jobs(self) -> list[tuple[str, int]]:
         """(method, seed) training jobs in the profile's order."""
@@ -100,6 +103,7 @@ PAPER = Profile(
     also_checkpoint="last",
     order="headline-first",
     shown="validation",
+    archive_checkpoints=True,
 )
 
 QUICK = Profile(

@@ -137,8 +137,10 @@ def _train_one(profile: Profile, out: str, method: str, seed: int) -> dict:
     return summary
 
 
-def train_all(profile: Profile, out: Path, progress: bool = True) -> list[dict]:
-    """Train every job of the profile that is not done; returns the done.json of every job."""
+def train_all(profile: Profile, out: Path, progress: bool = True, on_done=None) -> list[dict]:
+    """Train every job of the profile that is not done; returns the done.json of every job.
+    `on_done(method, seed)` is called here (in this process) as each run finishes, while the
+    others go on training."""
     jobs = [j for j in profile.jobs() if not is_done(out, profile, *j)]
     total = profile.episodes * len(profile.jobs())
     if jobs:
@@ -155,6 +157,8 @@ def train_all(profile: Profile, out: Path, progress: bool = True) -> list[dict]:
                     m, s = futures[f]
                     res = f.result()  # a failed run stops the reproduction with its traceback
                     log.info("trained %s seed %d: %d episodes in %.0f s", m, s, res["episodes"], res["wall_s"])
+                    if on_done is not None:
+                        on_done(m, s)
                 bar.n = sum(episodes_done(out, m, s) for m, s in profile.jobs())
                 running = [f"{futures[f][0]}-s{futures[f][1]}" for f in pending if f.running()]
                 bar.set_postfix_str(" ".join(running))
