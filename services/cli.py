@@ -232,6 +232,9 @@ def reproduce_cmd(
     commit: Annotated[bool, typer.Option("--commit", help="with --archive: git-commit the archive as each run "
                                          "finishes (only the archive's files)")] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
+    snapshot: Annotated[bool, typer.Option("--snapshot", help="with --archive: copy the unfinished runs' newest "
+                                           "checkpoints (no replay) into the archive, for the next session to "
+                                           "continue, and stop")] = False,
     done_only: Annotated[bool, typer.Option("--done-only", help="evaluate, report, export and archive only the "
                                             "finished runs (a reproduction still under way); no training")] = False,
 ) -> None:
@@ -252,6 +255,16 @@ def reproduce_cmd(
     prof = PROFILES[name]
     out = out or Path("runs/repro") / name
     report = report or (Path("docs/results.md") if name == "full" else out / "results.md")
+    if snapshot:
+        from crar_common.reproduce.pipeline import commit_archive, snapshot_unfinished
+
+        if archive_to is None:
+            raise typer.BadParameter("--snapshot needs --archive DIR", param_hint="--snapshot")
+        written = snapshot_unfinished(prof, out, archive_to)
+        typer.echo("\n".join(f"snapshot {w}" for w in written) or "no unfinished run with a checkpoint")
+        if commit and written:
+            commit_archive(archive_to, f"reproduce ({prof.name}): snapshot of {len(written)} unfinished runs")
+        return
     try:
         if done_only:
             from crar_common.reproduce.pipeline import import_archive

@@ -99,6 +99,7 @@ def run_cluster(n_actors: int, redis_url: str | None, run_id: str | None, varian
         if val is not None:
             env[key] = str(val)
     env.setdefault("CRAR_CHECKPOINT_DIR", str(run_dir / "checkpoints"))
+    env.setdefault("CRAR_RUN_DIR", str(run_dir))  # metrics.jsonl, tb/, config.json: as local training
     rid = env.get("CRAR_RUN_ID", "default")
     procs: list[tuple[str, subprocess.Popen]] = []
 

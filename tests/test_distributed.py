@@ -34,6 +34,7 @@ class Cluster:
     def env(self, **extra) -> dict:
         return {**os.environ, "PYTHONUNBUFFERED": "1", "CRAR_REDIS_URL": self.url, "CRAR_RUN_ID": self.run_id,
                 "CRAR_CONFIG_FILE": str(self.cfg_file), "CRAR_CHECKPOINT_DIR": str(self.tmp / "ckpt"),
+                "CRAR_RUN_DIR": str(self.tmp / "run"),
                 "CRAR_LOG_LEVEL": "INFO", **{k: str(v) for k, v in extra.items()}}
 
     def start(self, name: str, module: str, **extra) -> subprocess.Popen:
@@ -158,6 +159,30 @@ def test_killed_learner_resumes_from_its_checkpoint(cluster):
     assert f"offset {meta['replay_offset']}" in line
     st = c.wait(lambda: (s := c.status()) and s.get("updates", 0) > meta["updates"] and s, 60, "training to go on")
     assert st["received"] >= meta["received"] and st["sigma_stage"] >= meta["sigma_stage"]
+
+    # issue 15: the cluster leaves the files local training leaves, with its checkpoint names
+    run = c.tmp / "run"
+
+    def records():
+        f = run / "metrics.jsonl"
+        return [json.loads(x) for x in f.read_text().splitlines()] if f.exists() else []
+
+    c.wait(lambda: any(r["episode"] > meta["episode"] for r in records()), 120, "episodes logged after the resume")
+    recs = records()
+    local_keys = {"episode", "return", "steps", "outcome", "corrected_steps", "k_eta", "correction_on",
+                  "activations", "warmup_activations", "env_steps", "sigma_stage", "updates", "success_rate_20",
+                  "wall_s", "steps_per_s", "updates_per_s"}
+    assert all(local_keys <= set(r) and r["actor_id"] == 0 for r in recs)
+    assert [r["actor_episode"] for r in recs if r["episode"] <= meta["episode"]][:3] == [1, 2, 3][:meta["episode"]]
+    # the resumed learner numbers on from its checkpoint (meta's episode + 1; what the killed one
+    # logged after that checkpoint comes again, as in a resumed local run)
+    after = max(i for i, r in enumerate(recs) if r["episode"] == meta["episode"] + 1)
+    assert all(b["episode"] == a["episode"] + 1 for a, b in zip(recs[after:-1], recs[after + 1:], strict=True))
+    assert (run / "config.json").exists() and any((run / "tb").iterdir())
+    import re
+
+    assert all(re.fullmatch(r"ckpt-\d{6}", p.name) for p in ckpt_dir.iterdir() if p.is_dir())
+    assert meta["episode"] is not None and f"ckpt-{meta['episode']:06d}" in {p.name for p in ckpt_dir.iterdir()}
 
 
 def test_bad_settings_fail_fast_with_a_clear_message(tmp_path):

@@ -225,12 +225,30 @@ def test_runs_are_archived_and_committed_as_they_finish_and_a_new_session_import
             assert res["policy_id"] == policy_id(rd / "checkpoints" / which)
     assert result_path(arch, ORCA, "test1").exists()
 
-    # a new session: a fresh out dir, the archive from git; finished runs are imported, not retrained
-    out2 = tmp_path / "session2"
-    from crar_common.reproduce.pipeline import import_archive
+    # the session ends with crar-s1 half done: its newest checkpoint goes to the archive, no replay
+    from crar_common.reproduce.pipeline import import_archive, snapshot_unfinished
     from crar_common.reproduce.train import finished_profile
+    from crar_common.training.local import LocalTrainer
 
-    assert sorted(import_archive(TINY_PAPER, arch, out2)) == [("crar", 0), ("td3", 0)]
+    t = LocalTrainer(run_config(TINY_PAPER, "crar", 1), run_dir(out, "crar", 1), resume=True, save_replay=True,
+                     progress=False, tensorboard=False)
+    try:
+        t.run(episodes=1)
+    finally:
+        t.close()
+    assert snapshot_unfinished(TINY_PAPER, out, arch) == ["crar-s1/ckpt-000001"]
+    snap = read_meta(run_dir(arch, "crar", 1) / "checkpoints" / "ckpt-000001")
+    assert set(snap["files"]) == {"weights.safetensors", "trainer.pt"} and not (run_dir(arch, "crar", 1) / "done.json").exists()
+
+    # a new session: a fresh out dir, the archive from git; finished runs are imported, not
+    # retrained, and the unfinished one continues from its snapshot
+    out2 = tmp_path / "session2"
+    assert sorted(import_archive(TINY_PAPER, arch, out2)) == [("crar", 0), ("crar", 1), ("td3", 0)]
+    rest = train_all(replace(TINY_PAPER, seeds={"crar": (1,)}), out2, progress=False)
+    assert rest[0]["episodes"] == 2 and rest[0]["resumed_from_episode"] == 1
+    import shutil
+
+    shutil.rmtree(run_dir(out2, "crar", 1))  # this part of the test reports the two first runs
     done = finished_profile(TINY_PAPER, out2)
     assert done.seeds == {"crar": (0,), "td3": (0,)}
     before = {p: p.stat().st_mtime_ns for p in (out2 / "eval").rglob("*.json")}

@@ -125,18 +125,20 @@ def export_models(profile: Profile, out: Path, dest: Path, methods: tuple[str, .
     return written
 
 
-def archive_checkpoint(src: Path, dest: Path) -> Path:
-    """A weights-only copy of a checkpoint (no optimiser state, no replay): the weights file byte
-    for byte, so its sha256, the evaluations' `policy_id`, stays the same."""
+def archive_checkpoint(src: Path, dest: Path, keep: tuple[str, ...] = ("weights.safetensors",)) -> Path:
+    """A copy of a checkpoint with only the files in `keep` (default weights-only: no optimiser
+    state, no replay), byte for byte, so the weights' sha256, the evaluations' `policy_id`, stays
+    the same."""
     import shutil
 
     meta = json.loads((src / "meta.json").read_text())
-    meta["files"] = {"weights.safetensors": meta["files"]["weights.safetensors"]}
+    meta["files"] = {k: v for k, v in meta["files"].items() if k in keep}
     meta["archived_from"] = str(src)
     tmp = dest.with_name(dest.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    shutil.copy2(src / "weights.safetensors", tmp / "weights.safetensors")
+    for name in meta["files"]:
+        shutil.copy2(src / name, tmp / name)
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
     shutil.rmtree(dest, ignore_errors=True)
     tmp.rename(dest)
@@ -195,20 +197,63 @@ def archive(profile: Profile, out: Path, dest: Path) -> Path:
     return dest
 
 
+def snapshot_unfinished(profile: Profile, out: Path, dest: Path) -> list[str]:
+    """Unfinished runs into the archive, so that the next session continues them (a session's
+    processes and files end with it): the newest checkpoint with its trainer state (networks,
+    optimisers, counters, about 4 MB) but without the replay (hundreds of MB), the `best`
+    checkpoint weights-only, the log and config. A run resumed from it refills its replay with
+    the current policy first; those refill episodes are not counted (`LocalTrainer.refilling`).
+    Returns the checkpoints written."""
+    import shutil
+
+    from crar_common.reproduce.train import is_done, run_dir
+
+    written = []
+    for m, s in profile.jobs():
+        src_dir = run_dir(out, m, s)
+        if is_done(out, profile, m, s) or not (src_dir / "checkpoints").is_dir():
+            continue
+        newest = ckpt.latest_valid(src_dir / "checkpoints")
+        if newest is None:
+            continue
+        dst_dir = run_dir(dest, m, s)
+        old = ckpt.list_checkpoints(dst_dir / "checkpoints") if (dst_dir / "checkpoints").is_dir() else []
+        dst_dir.mkdir(parents=True, exist_ok=True)
+        archive_checkpoint(newest, dst_dir / "checkpoints" / newest.name, ("weights.safetensors", "trainer.pt"))
+        for p in old:  # only the newest state is kept
+            if p.name not in (newest.name, "best"):
+                shutil.rmtree(p)
+        if (src_dir / "checkpoints" / "best" / "meta.json").exists():
+            archive_checkpoint(src_dir / "checkpoints" / "best", dst_dir / "checkpoints" / "best")
+        for name in ("metrics.jsonl", "config.json"):
+            shutil.copy2(src_dir / name, dst_dir / name)
+        written.append(f"{m}-s{s}/{newest.name}")
+    return written
+
+
 def import_archive(profile: Profile, archive_dir: Path, out: Path) -> list[tuple[str, int]]:
-    """Runs finished in an archive (an earlier session's, committed) but absent from `out`: copied
-    into `out`, so that training skips them and evaluation keeps their results. Returns them."""
+    """Runs in an archive (an earlier session's, committed) that `out` lacks or has less of,
+    copied into `out`: finished ones, so that training skips them and evaluation keeps their
+    results; unfinished ones (`snapshot_unfinished`), so that training continues them. Returns them."""
     import shutil
 
     from crar_common.reproduce.evaluate import result_labels
     from crar_common.reproduce.train import is_done, run_dir
 
+    def newest(d: Path) -> str:
+        found = ckpt.list_checkpoints(d / "checkpoints") if (d / "checkpoints").is_dir() else []
+        names = [p.name for p in found if p.name.startswith("ckpt-")]
+        return max(names, default="")
+
     got = []
     for m, s in profile.jobs():
-        if is_done(out, profile, m, s) or not is_done(archive_dir, profile, m, s):
+        src, dst = run_dir(archive_dir, m, s), run_dir(out, m, s)
+        if is_done(out, profile, m, s) or not src.is_dir():
             continue
-        shutil.rmtree(run_dir(out, m, s), ignore_errors=True)
-        shutil.copytree(run_dir(archive_dir, m, s), run_dir(out, m, s))
+        if not is_done(archive_dir, profile, m, s) and (not newest(src) or newest(src) <= newest(dst)):
+            continue  # nothing newer there than here
+        shutil.rmtree(dst, ignore_errors=True)
+        shutil.copytree(src, dst)
         got.append((m, s))
     for label, _ in result_labels(profile):
         src = archive_dir / "eval" / label

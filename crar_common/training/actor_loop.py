@@ -76,11 +76,13 @@ class ActorWorker:
     ``run()`` loops it (the distributed wiring)."""
 
     def __init__(self, cfg: CRARConfig, actor_id: int, writer, weights, status_sink: Callable[[dict], None] | None = None,
+                 episode_sink: Callable[[dict], None] | None = None,
                  chunk_size: int = 32, pull_every: int = 200, explore_std: float | None = None,
                  weights_timeout_s: float = 120.0, progress: Callable[[], dict | None] | None = None,
                  max_ahead: int = 2000):
         self.cfg, self.actor_id = cfg, actor_id
         self.writer, self.weights, self.status_sink = writer, weights, status_sink
+        self.episode_sink = episode_sink  # each finished episode's record (the cluster's metrics.jsonl)
         self.chunk_size, self.pull_every = chunk_size, pull_every
         self.explore_std = actor_explore_std(cfg.td3.explore_std, actor_id) if explore_std is None else explore_std
         self.weights_timeout_s = weights_timeout_s
@@ -229,7 +231,12 @@ class ActorWorker:
                     break
                 if max_steps is not None and self.stats.env_steps >= max_steps:
                     break
-                self.step(stop)
+                record = self.step(stop)
+                if record is not None and self.episode_sink is not None:
+                    try:
+                        self.episode_sink({**record, "actor_id": self.actor_id, "time": time.time()})
+                    except Exception as e:  # metrics only: never stop collecting for them
+                        log.warning("actor %d: episode record not sent: %s", self.actor_id, e)
         finally:
             self.end_episode()  # an interrupted episode: labels masked past its end
             self._drain(None, deadline=time.monotonic() + 10.0)  # SIGTERM / end: flush what we hold

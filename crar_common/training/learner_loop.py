@@ -43,8 +43,13 @@ class LearnerService:
                  status_sink: Callable[[dict], None] | None = None,
                  checkpoint_sink: Callable[[str, dict], None] | None = None,
                  publish_every: int = 50, checkpoint_every: int = 2000, min_replay: int | None = None,
-                 tensorboard_dir: str | Path | None = None, resume: bool = True, device: str | None = None):
+                 tensorboard_dir: str | Path | None = None, resume: bool = True, device: str | None = None,
+                 episodes=None):
         self.cfg = cfg
+        # the fleet's episode records -> metrics.jsonl (training/episode_log.FleetEpisodes; the
+        # distributed wiring): checkpoints are then named by the run-wide episode, as local ones
+        self.episodes = episodes
+        self.wall_base = 0.0  # training wall time before this process (from the checkpoint)
         self.source, self.weights = source, weights
         self.ckpt_dir = Path(ckpt_dir)
         self.status_sink, self.checkpoint_sink = status_sink, checkpoint_sink
@@ -100,6 +105,9 @@ class LearnerService:
         self.resumed_meta = meta
         self.received_base = int(meta["received"])
         self.weights_version = int(meta["weights_version"])
+        self.wall_base = float(meta.get("wall_s") or 0.0)
+        if self.episodes is not None and meta.get("fleet_episodes"):
+            self.episodes.load_state_dict(meta["fleet_episodes"])
         if hasattr(self.weights, "floor"):  # publish above every version consumers may hold
             self.weights.floor = self.weights_version
         self.rng.bit_generator.state = meta["rng"]
@@ -122,13 +130,23 @@ class LearnerService:
                 "updates": self.updates, "received": self.received, "replay_offset": self.source.offset,
                 "weights_version": self.weights_version, "sigma_stage": self.learner.sigma_stage,
                 "heldout_mse": self.learner.heldout_mse(), "trusted": self.learner.trusted(),
-                "rng": self.rng.bit_generator.state, "episode": None, "env_steps": self.received}
+                "rng": self.rng.bit_generator.state, "env_steps": self.received, "wall_s": self.wall_s,
+                **({"episode": self.episodes.episode, "fleet_episodes": self.episodes.state_dict()}
+                   if self.episodes is not None else {"episode": None})}
+
+    @property
+    def wall_s(self) -> float:
+        """Training wall time of the run, over every learner process (kept in checkpoints)."""
+        return self.wall_base + time.monotonic() - self._t0
 
     def save_checkpoint(self, name: str | None = None, extra_meta: dict[str, Any] | None = None,
                         save_replay: bool = False, prune: bool = True) -> Path:
-        """Write checkpoint ``name`` (default ``ckpt-<updates:09d>``) atomically; with
-        ``save_replay`` the sampling buffers go in too (an exact continuation on resume)."""
-        name = name or f"ckpt-{self.updates:09d}"
+        """Write checkpoint ``name`` atomically (default: ``ckpt-<episode:06d>`` after the run-wide
+        episode, as local training names them, where the learner logs the fleet's episodes; else
+        ``ckpt-<updates:09d>``); with ``save_replay`` the sampling buffers go in too (an exact
+        continuation on resume)."""
+        if name is None:
+            name = f"ckpt-{self.episodes.episode:06d}" if self.episodes is not None else f"ckpt-{self.updates:09d}"
         meta = {**self.checkpoint_meta(), **(extra_meta or {})}
         replay = self.source.state_dict() if save_replay and hasattr(self.source, "state_dict") else None
         path = ckpt.write_checkpoint(self.ckpt_dir, name, self.learner.weights(), meta, self.learner.state_dict(),
@@ -192,6 +210,14 @@ class LearnerService:
             dt = max(1e-9, now - t0)
             self.rates = {"updates_per_s": (self.updates - u0) / dt, "transitions_per_s": (self.received - r0) / dt}
         st = self.status()
+        if self.episodes is not None:
+            try:
+                self.episodes.poll({"sigma_stage": self.learner.sigma_stage, "updates": self.updates,
+                                    "wall_s": self.wall_s, "steps_per_s": self.rates["transitions_per_s"],
+                                    "updates_per_s": self.rates["updates_per_s"]})
+            except _transport_errors() as e:
+                log.debug("episode records unreadable: %s", e)
+            st["episodes"] = self.episodes.episode
         if self._tb is not None:
             for k in ("replay_size", "sigma_stage", "updates_per_s", "transitions_per_s", "policy_lag"):
                 self._tb.add_scalar(f"learner/{k}", float(st[k]), self.updates)
@@ -268,10 +294,13 @@ class LearnerService:
                         break
             except errors as e:
                 log.warning("final replay read failed: %s", e)
+            self._report(force=True)  # the last episode records, before the final checkpoint
             if self.updates:
                 self._safe_checkpoint()
                 self.publish()
             self._report(force=True)
             if self._tb is not None:
                 self._tb.close()
+            if self.episodes is not None and self.episodes.log is not None:
+                self.episodes.log.close()
         return self.status()

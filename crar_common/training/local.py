@@ -32,6 +32,7 @@ from crar_common.replay.memory import ReplayBuffer, schema_kwargs
 from crar_common.run_config import CRARConfig
 from crar_common.training.actor_loop import ActorWorker
 from crar_common.training.dirlock import DirLock
+from crar_common.training.episode_log import EpisodeLog
 from crar_common.training.learner_loop import LearnerService
 from crar_common.transport.codec import ChunkLayout
 from crar_common.transport.replay import InMemoryReplay
@@ -140,12 +141,7 @@ class LocalTrainer:
         self._sync()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-        self._jsonl = (self.run_dir / "metrics.jsonl").open("a")
-        self._tb = None
-        if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self._tb = SummaryWriter(str(self.run_dir / "tb"))
+        self._metrics = EpisodeLog(self.run_dir, tensorboard)  # metrics.jsonl + tb/, as the cluster's learner
         self._stop = False
 
     # ------------------------------------------------------------------ counters
@@ -178,9 +174,8 @@ class LocalTrainer:
         while True:
             rec = self.actor.step()
             n = self.learner.step(max_updates=None)
-            if n and self._tb is not None and self.updates % 100 < n:
-                for k, v in self.learner.metrics.items():
-                    self._tb.add_scalar(k, v, self.updates)
+            if n and self.updates % 100 < n:
+                self._metrics.scalars(self.learner.metrics, self.updates)
             if rec is not None:
                 break
             if self._stop:
@@ -276,15 +271,7 @@ class LocalTrainer:
         return agg
 
     def _log(self, record: dict[str, Any]) -> None:
-        self._jsonl.write(json.dumps(record, default=float) + "\n")
-        self._jsonl.flush()
-        if self._tb is not None:
-            if "eval" in record:
-                for k in ("SR", "CR", "TR", "rho_T"):
-                    self._tb.add_scalar(f"eval/{k}", record["eval"][k], self.episode)
-            elif not record.get("refill"):
-                for k in ("return", "steps", "corrected_steps", "k_eta", "sigma_stage", "success_rate_20"):
-                    self._tb.add_scalar(f"episode/{k}", float(record[k]), self.episode)
+        self._metrics.write(record, self.episode)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, name: str | None = None) -> Path:
@@ -300,8 +287,6 @@ class LocalTrainer:
 
     def close(self) -> None:
         self.actor.env.close()
-        self._jsonl.close()
-        if self._tb is not None:
-            self._tb.close()
+        self._metrics.close()
         self._lock.release()
 

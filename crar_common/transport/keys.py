@@ -44,6 +44,10 @@ class Keys:
         return self._k("checkpoints")
 
     @property
+    def episodes(self) -> str:  # stream of finished episodes' records (JSON), for the learner's metrics.jsonl
+        return self._k("episodes")
+
+    @property
     def actors(self) -> str:  # hash actor_id -> JSON status (with a heartbeat time)
         return self._k("actors")
 

@@ -10,6 +10,7 @@ from pydantic import Field
 
 from crar_common.training.actor_loop import ActorWorker
 from crar_common.transport.codec import ChunkLayout
+from crar_common.transport.episodes import RedisEpisodeSink
 from crar_common.transport.keys import Keys
 from crar_common.transport.replay import RedisReplayWriter
 from crar_common.transport.status import StatusBoard
@@ -55,6 +56,7 @@ def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
     actor_id = s.actor_id
     worker = ActorWorker(cfg, actor_id, writer, weights,
                          with_heartbeat(lambda st: board.publish_actor(actor_id, st, s.heartbeat_ttl_s), s.heartbeat_file),
+                         episode_sink=RedisEpisodeSink(client, keys),
                          chunk_size=s.chunk_size,
                          pull_every=s.pull_every, progress=board.learner_progress, max_ahead=s.max_ahead)
     log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,

@@ -10,9 +10,11 @@ from pathlib import Path
 from pydantic import Field, field_validator
 
 from crar_common.replay.memory import ReplayBuffer, schema_kwargs
+from crar_common.training.episode_log import EpisodeLog, FleetEpisodes
 from crar_common.training.learner_loop import LearnerService
 from crar_common.training.local import heldout_every
 from crar_common.transport.codec import ChunkLayout
+from crar_common.transport.episodes import RedisEpisodeSource
 from crar_common.transport.keys import Keys
 from crar_common.transport.replay import RedisReplaySource
 from crar_common.transport.status import StatusBoard
@@ -36,7 +38,11 @@ class LearnerSettings(CommonSettings):
     checkpoint_every: int = Field(2000, ge=1)  # updates between checkpoints
     min_replay: int | None = Field(None, ge=1)  # default: the config's learning_starts
     max_updates: int | None = Field(None, ge=1)
-    tensorboard_dir: Path | None = None
+    tensorboard_dir: Path | None = None  # the learner's own scalars (losses, rates) by update
+    # the run's directory: metrics.jsonl (every actor's episodes, in arrival order), tb/ (their
+    # scalars) and config.json, the files local training writes; default: checkpoint_dir's parent
+    run_dir: Path | None = None
+    episode_log: bool = True
     torch_threads: int = Field(2, ge=1)
     device: str = Field("cpu", description="CRAR_DEVICE: the learner's device, cpu, cuda or cuda:N")
 
@@ -61,10 +67,16 @@ def build_learner(s: LearnerSettings) -> LearnerService:
     source = RedisReplaySource(client, keys, cfg.train.replay_capacity, cfg.hash, heldout=heldout,
                                heldout_every=heldout_every(cfg), layout=ChunkLayout.for_config(cfg), schema=schema)
     board = StatusBoard(client, keys)
+    episodes = None
+    if s.episode_log:
+        run_dir = s.run_dir or s.checkpoint_dir.parent
+        episodes = FleetEpisodes(EpisodeLog(run_dir), RedisEpisodeSource(client, keys))
+        (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     svc = LearnerService(cfg, source, RedisWeightStore(client, keys, cfg.hash), s.checkpoint_dir,
                          with_heartbeat(board.publish_learner, s.heartbeat_file),
                          lambda name, info: board.index_checkpoint(name, info, s.checkpoint_dir), publish_every=s.publish_every, checkpoint_every=s.checkpoint_every,
-                         min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir, device=s.device)
+                         min_replay=s.min_replay, tensorboard_dir=s.tensorboard_dir, device=s.device,
+                         episodes=episodes)
     log.info("learner: run %s, variant %s, config %s, redis %s, checkpoints %s", s.run_id, cfg.variant.name,
              cfg.hash, redact_url(s.redis_url), s.checkpoint_dir)
     return svc
