@@ -295,6 +295,13 @@ def test_weights_are_pulled_after_the_back_pressure_wait():
     w.step()
     w.env.close()
     assert calls.calls[:4] == ["status", "status", "status", "weights"]
+    # the old order, kept for bench/bench_policy_lag.py: weights first, then the wait
+    calls = _Calls([ahead, ahead, fine])
+    w = _worker(cfg, calls)
+    w.pull_after_wait = False
+    w.step()
+    w.env.close()
+    assert calls.calls[:4] == ["weights", "status", "status", "status"]
 
 
 def test_a_restarted_actor_draws_new_episodes():

@@ -246,6 +246,10 @@ def test_runs_are_archived_and_committed_as_they_finish_and_a_new_session_import
     assert sorted(import_archive(TINY_PAPER, arch, out2)) == [("crar", 0), ("crar", 1), ("td3", 0)]
     rest = train_all(replace(TINY_PAPER, seeds={"crar": (1,)}), out2, progress=False)
     assert rest[0]["episodes"] == 2 and rest[0]["resumed_from_episode"] == 1
+    from crar_common.reproduce.pipeline import archive_run
+
+    archive_run(TINY_PAPER, out2, arch, "crar", 1)  # finished: the snapshot's trainer state goes
+    assert sorted(p.name for p in (run_dir(arch, "crar", 1) / "checkpoints").iterdir()) == ["best", "ckpt-000002"]
     import shutil
 
     shutil.rmtree(run_dir(out2, "crar", 1))  # this part of the test reports the two first runs

@@ -159,13 +159,18 @@ def archive_run(profile: Profile, out: Path, dest: Path, method: str, seed: int)
     for name in ("metrics.jsonl", "done.json", "config.json"):
         shutil.copy2(src_dir / name, dst_dir / name)
     if profile.archive_checkpoints:
+        kept = set()
         for which in {profile.checkpoint, profile.also_checkpoint} - {""}:
             try:
                 src = run_checkpoint(out, profile, method, seed, which)
             except FileNotFoundError:
                 continue  # already an archive without it
+            kept.add(src.name)
             if src.resolve() != (dst_dir / "checkpoints" / src.name).resolve():
                 archive_checkpoint(src, dst_dir / "checkpoints" / src.name)
+        for p in ckpt.list_checkpoints(dst_dir / "checkpoints") if kept else []:
+            if p.name not in kept:  # an earlier session's snapshot of the then unfinished run
+                shutil.rmtree(p)
     labels = [f"{method}-s{seed}"] + ([also_label(method, seed, profile)] if profile.also_checkpoint else [])
     for label in labels:
         for sc in profile.scenes_for(method):

@@ -79,8 +79,11 @@ class ActorWorker:
                  episode_sink: Callable[[dict], None] | None = None,
                  chunk_size: int = 32, pull_every: int = 200, explore_std: float | None = None,
                  weights_timeout_s: float = 120.0, progress: Callable[[], dict | None] | None = None,
-                 max_ahead: int = 2000):
+                 max_ahead: int = 2000, pull_after_wait: bool = True):
         self.cfg, self.actor_id = cfg, actor_id
+        # issue 17: take the newest weights after the back-pressure wait (False: before it, the old
+        # order, kept only so that bench/bench_policy_lag.py can measure the difference)
+        self.pull_after_wait = pull_after_wait
         self.writer, self.weights, self.status_sink = writer, weights, status_sink
         self.episode_sink = episode_sink  # each finished episode's record (the cluster's metrics.jsonl)
         self.chunk_size, self.pull_every = chunk_size, pull_every
@@ -259,8 +262,12 @@ class ActorWorker:
         gated correction), step the env, hand the labelled transitions to the writer. Returns the
         episode's record when this step ended it, else None."""
         if self.stats.env_steps % self.pull_every == 0:
-            self.throttle(stop or Event())  # wait first, then take the newest weights (issue 17)
-            self.pull_weights()
+            if self.pull_after_wait:
+                self.throttle(stop or Event())  # wait first, then take the newest weights (issue 17)
+                self.pull_weights()
+            else:
+                self.pull_weights()
+                self.throttle(stop or Event())
         if self._o is None:
             self._begin_episode()
         a_n = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) if self.warmup else None

@@ -37,6 +37,7 @@ class ActorSettings(CommonSettings):
     heartbeat_ttl_s: int = Field(10, ge=2)
     torch_threads: int = Field(1, ge=1)
     max_ahead: int = Field(2000, ge=0)  # transitions the fleet may run ahead of the learner's UTD
+    pull_after_wait: bool = True  # False: the pre-issue-17 order, for bench/bench_policy_lag.py only
 
 
 def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
@@ -58,7 +59,8 @@ def build_worker(s: ActorSettings) -> tuple[ActorWorker, RedisReplayWriter]:
                          with_heartbeat(lambda st: board.publish_actor(actor_id, st, s.heartbeat_ttl_s), s.heartbeat_file),
                          episode_sink=RedisEpisodeSink(client, keys),
                          chunk_size=s.chunk_size,
-                         pull_every=s.pull_every, progress=board.learner_progress, max_ahead=s.max_ahead)
+                         pull_every=s.pull_every, progress=board.learner_progress, max_ahead=s.max_ahead,
+                         pull_after_wait=s.pull_after_wait)
     log.info("actor %d: run %s, variant %s, config %s, redis %s", s.actor_id, s.run_id, cfg.variant.name, cfg.hash,
              redact_url(s.redis_url))
     return worker, writer
