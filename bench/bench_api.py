@@ -59,6 +59,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def start_redis(work: Path, *extra: str):
+    """A redis-server of the bench's own on a free port in `work`: (process, url, client that answered PING)."""
+    import redis
+
+    port = free_port()
+    proc = subprocess.Popen(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--dir", str(work),
+                             "--save", "", *extra], stdout=subprocess.DEVNULL)
+    url = f"redis://127.0.0.1:{port}/0"
+    client = redis.Redis.from_url(url, socket_timeout=5)
+    for _ in range(100):
+        try:
+            client.ping()
+            break
+        except redis.ConnectionError:
+            time.sleep(0.1)
+    return proc, url, client
+
+
 def bodies(robot_id: str, n: int, rng: np.random.Generator) -> list[bytes]:
     """n /act bodies of one robot driving past obstacles (different scans each step)."""
     out = []

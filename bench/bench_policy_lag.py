@@ -27,30 +27,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.bench_api import free_port  # noqa: E402
+from bench.bench_api import start_redis  # noqa: E402
 
 
 def one(after: bool, minutes: float, actors: int, settle: float, variant: str) -> list[float]:
-    import redis
-
     from crar_common.transport.keys import Keys
 
     work = Path(tempfile.mkdtemp(prefix="crar-lag-"))
-    port = free_port()
-    url = f"redis://127.0.0.1:{port}/0"
-    rs = subprocess.Popen(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--dir", str(work),
-                           "--save", ""], stdout=subprocess.DEVNULL)
+    rs, url, client = start_redis(work)
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "CRAR_REDIS_URL": url, "CRAR_RUN_ID": "lag", "CRAR_VARIANT": variant,
            "CRAR_CHECKPOINT_DIR": str(work / "ckpt"), "CRAR_TORCH_THREADS": "1",
            "CRAR_PULL_AFTER_WAIT": "true" if after else "false"}
     procs = []
-    client = redis.Redis.from_url(url, socket_timeout=5)
-    for _ in range(100):
-        try:
-            client.ping()
-            break
-        except redis.ConnectionError:
-            time.sleep(0.1)
     try:
         for name, args in [("learner", []), *[(f"actor{i}", [i]) for i in range(actors)]]:
             extra = {"CRAR_ACTOR_ID": str(args[0])} if args else {}

@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.bench_api import TOKEN, bodies, free_port  # noqa: E402
+from bench.bench_api import TOKEN, bodies, free_port, start_redis  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:
@@ -130,11 +130,8 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     warm = a.minutes / 3 if a.warmup is None else a.warmup
     work = Path(tempfile.mkdtemp(prefix="crar-soak-"))
-    rport, aport = free_port(), free_port()
-    url = f"redis://127.0.0.1:{rport}/0"
-    redis_proc = subprocess.Popen(["redis-server", "--port", str(rport), "--bind", "127.0.0.1", "--dir", str(work),
-                                   "--appendonly", "yes", "--appendfsync", "everysec", "--save", ""],
-                                  stdout=subprocess.DEVNULL)
+    aport = free_port()
+    redis_proc, url, client = start_redis(work, "--appendonly", "yes", "--appendfsync", "everysec")
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "CRAR_REDIS_URL": url, "CRAR_RUN_ID": "soak",
            "CRAR_VARIANT": a.variant, "CRAR_CHECKPOINT_DIR": str(work / "run" / "checkpoints"),
            "CRAR_CHECKPOINT_EVERY": "2000", "CRAR_TORCH_THREADS": "1", "CRAR_API_TOKEN": TOKEN,
@@ -149,13 +146,6 @@ def main() -> int:
 
     import redis
 
-    client = redis.Redis.from_url(url, socket_timeout=5)
-    for _ in range(100):
-        try:
-            client.ping()
-            break
-        except redis.ConnectionError:
-            time.sleep(0.1)
     spawn("learner", ["services.learner"])
     for i in range(a.actors):
         spawn(f"actor{i}", ["services.actor"], CRAR_ACTOR_ID=str(i))
