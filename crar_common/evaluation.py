@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,29 @@ from crar_common.env.nav_env import NavEnv
 from crar_common.env.scene import episode_seed
 from crar_common.metrics import TABLE_COLUMNS, EpisodeMetrics, aggregate, episode_metrics
 
+log = logging.getLogger(__name__)
+
+
+def shipped_model(path: Path) -> Path | None:
+    """`models/crar` when only seeded copies ship (`models/crar-s0`, ...): the one whose model card
+    has the best validation score (then the lowest seed), or None."""
+    import re
+
+    if not path.parent.is_dir():
+        return None
+    found = []
+    for p in path.parent.iterdir():
+        m = re.fullmatch(re.escape(path.name) + r"-s(\d+)", p.name)
+        if m and (p / "meta.json").exists():
+            card = json.loads((p / "meta.json").read_text()).get("card") or {}
+            best = (card.get("validation") or {}).get("best_sr")
+            found.append((-(best if best is not None else -1.0), int(m.group(1)), p))
+    if not found:
+        return None
+    pick = min(found)[2]
+    log.info("%s: using %s (the shipped seed with the best validation score)", path, pick)
+    return pick
+
 
 def make_policy(name: str):
     """A built-in policy by name (orca, goal, random, stop) or a trained checkpoint by path."""
@@ -29,6 +53,8 @@ def make_policy(name: str):
     if name in BUILTIN:
         return BUILTIN[name]()
     path = Path(name)
+    if not path.exists():
+        path = shipped_model(path) or path
     if path.exists():
         from crar_common.training.checkpoint import load_policy_from_checkpoint
 

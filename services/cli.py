@@ -322,10 +322,10 @@ def models_cmd(
         rows = card["test"]["rows"]
 
         def cell(x, w):
-            return f"{x:>{w}.2f}" if isinstance(x, (int, float)) else f"{'-':>{w}}"
+            return f"{x:>{w}.2f}" if isinstance(x, (int, float)) and x == x else f"{'-':>{w}}"
 
         typer.echo(f"{p.name:<14} {card['method']:<9} {card['seed']:>4} {card['episodes']:>8} {card['env_steps']:>10,} "
-                   f"{cell((card['training_wall_s'] or 0) / 3600, 7)} {cell(card['validation']['best_sr'], 6)} "
+                   f"{cell((card['training_wall_s'] or float('nan')) / 3600, 7)} {cell(card['validation']['best_sr'], 6)} "
                    f"{cell(rows.get('test1', {}).get('SR'), 8)} {cell(rows.get('test2', {}).get('SR'), 8)}  "
                    f"{card['profile']}")
 

@@ -291,3 +291,30 @@ def test_shown_seed_is_the_best_validation_score(tmp_path):
     # seeds 1 and 2 both reach 0.9; seed 1's mean (0.75) beats seed 2's (0.6)
     assert shown_seed(tmp_path, prof, "crar") == 1
     assert shown_seed(tmp_path, replace(prof, shown="first"), "crar") == 0
+
+
+def test_shipped_models_have_cards_and_resolve_without_a_seed_suffix(tmp_path):
+    import shutil
+
+    from crar_common.evaluation import make_policy, shipped_model
+    from crar_common.reproduce.profiles import ALL_METHODS
+
+    root = Path(__file__).resolve().parents[1] / "models"
+    r = CliRunner().invoke(app, ["models", str(root)])
+    assert r.exit_code == 0 and "no model card" not in r.output
+    for m in ALL_METHODS:  # every method ships, with its card
+        name = m if (root / m).exists() else f"{m}-s0"
+        card = read_meta(root / name)["card"]
+        assert card["method"] == m and card["episodes"] >= 300 and "test1" in card["test"]["rows"]
+    # models/crar without the suffix: the seeded copy whose card has the best validation score
+    for s, best in ((0, 0.6), (1, 0.9), (2, 0.9)):
+        d = tmp_path / f"crar-s{s}"
+        shutil.copytree(root / "crar-s0" if (root / "crar-s0").exists() else root / "crar", d)
+        meta = json.loads((d / "meta.json").read_text())
+        meta["card"]["validation"]["best_sr"] = best
+        (d / "meta.json").write_text(json.dumps(meta))
+    assert shipped_model(tmp_path / "crar") == tmp_path / "crar-s1"  # 0.9, then the lower seed
+    assert make_policy(str(tmp_path / "crar")).path == tmp_path / "crar-s1"
+    assert shipped_model(tmp_path / "td3") is None
+    r = CliRunner().invoke(app, ["models", str(tmp_path / "nothing")])
+    assert r.exit_code == 2 and "no models" in r.output

@@ -71,9 +71,12 @@ def model_card(profile: Profile, out: Path, method: str, seed: int, source: Path
         if f.exists():
             agg = json.loads(f.read_text())["aggregate"]
             test[sc] = {c: agg[c] for c in TABLE_COLUMNS}
+    wall_s = next((w for w in reversed(wall) if w is not None), None)
+    if wall_s is None and not done.get("resumed_from_episode"):
+        wall_s = done.get("wall_s")  # a run in one piece: its done.json's time is the whole run's
     return {"method": method, "seed": seed, "profile": profile.name, "checkpoint": profile.checkpoint,
             "source": str(source), "episodes": done["episodes"], "env_steps": done["env_steps"],
-            "updates": done["updates"], "training_wall_s": next((w for w in reversed(wall) if w is not None), None),
+            "updates": done["updates"], "training_wall_s": wall_s,
             "validation": {"best_sr": best_sr if vals else None, "mean_sr": mean_sr if vals else None,
                            "evaluations": len(vals), "scene": run_config(profile, method, seed).train.eval_scene},
             "test": {"episodes": profile.eval_episodes, "seed": profile.eval_seed, "rows": test},
@@ -89,12 +92,14 @@ def card_md(card: dict) -> str:
              f"(chosen by {'the best validation score' if card['chosen_by'] == 'validation' else 'its first seed'}; "
              "never on the test seeds)",
              f"- {card['episodes']} training episodes, {card['env_steps']:,} env steps, {card['updates']:,} learner "
-             f"updates, {(card['training_wall_s'] or 0) / 3600:.2f} h of training wall time",
+             "updates, " + (f"{card['training_wall_s'] / 3600:.2f} h of training wall time"
+                            if card.get("training_wall_s") else "training wall time not recorded"),
              f"- checkpoint: `{card['checkpoint']}` of the run ({card['source']}), profile `{card['profile']}`",
              "- validation: " + (f"best SR {v['best_sr']:.2f}, mean SR {v['mean_sr']:.2f} over {v['evaluations']} "
                                  f"validations on {v['scene']}" if v["evaluations"] else "none"),
              f"- commit {card['commit']}", "",
-             f"Test rows ({t['episodes']} episodes per scene, test seed {t['seed']}):", "",
+             f"Test rows ({t['episodes']} episodes per scene, test seed {t['seed']}):"
+             + (f" {card['note']}" if card.get("note") else ""), "",
              "| scene | " + " | ".join(TABLE_COLUMNS) + " |", "|---|" + "---|" * len(TABLE_COLUMNS)]
     for sc, row in t["rows"].items():
         lines.append(f"| {sc} | " + " | ".join(f"{row[c]:.2f}" for c in TABLE_COLUMNS) + " |")
