@@ -251,7 +251,7 @@ def test_ray_job_submit_runs_actors_and_learner(ray_head, redis_server, tmp_path
                             "CRAR_CHECKPOINT_DIR": str(tmp_path / "ckpt")}}
     out = subprocess.run([ray_bin, "job", "submit", "--address", address, "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime), "--", "python", "-m", "services.ray_job",
-                          "--actors", "2", "--duration", "20"],
+                          "--actors", "2", "--duration", "30"],
                          env=env, capture_output=True, text=True, timeout=400, cwd=ROOT)
     assert out.returncode == 0 and "succeeded" in out.stdout + out.stderr, out.stdout[-3000:] + out.stderr[-3000:]
     client = redis.Redis.from_url(redis_server.url)

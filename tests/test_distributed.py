@@ -35,6 +35,9 @@ class Cluster:
         return {**os.environ, "PYTHONUNBUFFERED": "1", "CRAR_REDIS_URL": self.url, "CRAR_RUN_ID": self.run_id,
                 "CRAR_CONFIG_FILE": str(self.cfg_file), "CRAR_CHECKPOINT_DIR": str(self.tmp / "ckpt"),
                 "CRAR_RUN_DIR": str(self.tmp / "run"),
+                # one torch thread per process, as `crar cluster` runs them: 2 spinning threads per
+                # process on 2 shared cores starved the learner (2-3 updates/s on this CPU)
+                "CRAR_TORCH_THREADS": "1",
                 "CRAR_LOG_LEVEL": "INFO", **{k: str(v) for k, v in extra.items()}}
 
     def start(self, name: str, module: str, **extra) -> subprocess.Popen:

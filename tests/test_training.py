@@ -30,7 +30,7 @@ def tiny_config(variant: str = "crar", **train) -> CRARConfig:
     base = make_config(variant, **{"warmup_steps": 40, "learning_starts": 40, "utd": 0.25, "eval_every": 0,
                                    "checkpoint_every": 2, "torch_threads": 1, **train})
     td3 = dataclasses.replace(base.td3, batch_size=32, hidden=(32, 32))
-    pred = dataclasses.replace(base.predictor, eval_every=20, heldout_size=256)
+    pred = dataclasses.replace(base.predictor, eval_every=20, heldout_size=256, batch_size=64)
     env = EnvConfig(episode=EpisodeConfig(time_limit_s=6.0))  # 60 steps
     return dataclasses.replace(base, td3=td3, predictor=pred, env=env)
 

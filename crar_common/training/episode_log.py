@@ -22,11 +22,16 @@ class EpisodeLog:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._jsonl = (self.run_dir / "metrics.jsonl").open("a")
-        self._tb = None
-        if tensorboard:
+        self.tensorboard = tensorboard
+        self._writer = None  # made at the first scalar: importing tensorboard takes seconds
+
+    @property
+    def _tb(self):
+        if self._writer is None and self.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(str(self.run_dir / "tb"))
+            self._writer = SummaryWriter(str(self.run_dir / "tb"))
+        return self._writer
 
     def write(self, record: dict[str, Any], step: int) -> None:
         """Append one record; TensorBoard gets a training episode's or an evaluation's scalars at `step`."""
@@ -50,8 +55,8 @@ class EpisodeLog:
 
     def close(self) -> None:
         self._jsonl.close()
-        if self._tb is not None:
-            self._tb.close()
+        if self._writer is not None:
+            self._writer.close()
 
 
 class FleetEpisodes:
