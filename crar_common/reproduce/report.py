@@ -316,10 +316,14 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
         f"{_dt.date.today().isoformat()}, commit {_git_commit()}, {platform.machine()} with {os.cpu_count()} CPU "
         f"cores. Every number below is read from the saved runs and evaluations; `crar reproduce --stage report` "
         f"regenerates this file, the figures and the tables from them without retraining (on a fresh clone: "
-        f"`crar reproduce --stage report --out docs/results-data`, the archived logs and evaluations plus the "
-        f"exported `models/`). Cells are **mean ± sample std over "
-        f"training seeds (paper's value)**; methods with one seed have no spread. ρ metrics are over successful "
-        f"episodes (docs/METRICS.md)."
+        + (f"`crar reproduce --profile {profile.name} --out docs/results-data/{profile.name} --done-only --stage "
+           f"report --report docs/results-{profile.name}.md`, from the archive alone, its weights-only checkpoints "
+           f"included). " if profile.archive_checkpoints else
+           "`crar reproduce --stage report --out docs/results-data`, the archived logs and evaluations plus the "
+           "exported `models/`). ")
+        + "Cells are **mean ± sample std over "
+        "training seeds (paper's value)**; methods with one seed have no spread. ρ metrics are over successful "
+        "episodes (docs/METRICS.md)."
         + ("".join(f" {LABELS[m]} is a labelled approximation: {run_config(profile, m, 0).variant.approximation}."
                    for m in approx)),
         "",

@@ -7,7 +7,8 @@ Run by .ci/run on every submission, as root on a Debian machine (it installs wha
      ``--iptables=false --ip6tables=false --bridge=none`` when none answers (stopped at the end);
   2. the base: ``debootstrap --variant=minbase`` of bookworm with python3, python3-venv and
      redis-server, ``docker import``-ed as crar-base:bookworm (skipped when it exists);
-  3. ``docker compose up -d --build --scale actor=2`` with the README's line, the crar image as
+  3. ``docker-compose build`` then ``up -d --scale actor=2`` (the README's line, split: with the
+     crar image as Redis and no registry, a fresh engine's ``up --build`` pulls it first), the crar image as
      Redis (no registry) and free host ports; pip in the build trusts the host's CA bundle and
      takes the local CPU torch wheel (docker/extra/, git-ignored);
   4. every container healthy (their healthchecks run: redis-cli ping, ``crar alive``, /readyz);
@@ -180,9 +181,13 @@ def main() -> int:
             print("   " + sh(*compose, "version", capture=True).stdout.splitlines()[0])
         with st.stage("2 base image (debootstrap + docker import)"):
             ensure_base()
-        with st.stage("3 build and up: " + " ".join(compose) + " up -d --build --scale actor=2"):
+        with st.stage("3 build and up: " + " ".join(compose) + " build, then up -d --scale actor=2"):
             prepare_build_extras()
-            sh(*compose, "up", "-d", "--build", "--scale", "actor=2", env=env)
+            # build first: the redis service runs the built image (crar:latest, which has
+            # redis-server), and `up --build` on an engine without it tries to pull it from a
+            # registry before building (seen on a fresh engine)
+            sh(*compose, "build", env=env)
+            sh(*compose, "up", "-d", "--scale", "actor=2", env=env)
 
         def containers() -> dict[str, str]:
             ids = sh(*compose, "ps", "-q", env=env, capture=True).stdout.split()
