@@ -1,4 +1,4 @@
-# The training cluster: Redis + one learner + N actors + the API, on the host's network.
+# The training cluster: Redis + one learner + N actors + an evaluator + the API, on the host's network.
 #   export REDIS_PASSWORD=... CRAR_API_TOKEN=...
 #   docker compose up -d --build --scale actor=2     (Compose v2)
 #   docker-compose up -d --build --scale actor=2     (docker-compose 1.29: the same file)
@@ -76,6 +76,26 @@ services:
         condition: service_started
     deploy:
       replicas: 2
+      resources:
+        limits:
+          cpus: "1.0"
+    healthcheck: *alive
+    restart: unless-stopped
+
+  # the periodic validation (eval records in the learner's metrics.jsonl); idle between validations
+  evaluator:
+    image: crar:latest
+    network_mode: host
+    command: ["crar", "evaluator"]
+    environment:
+      <<: *crar-env
+      CRAR_EVAL_EVERY: ${CRAR_EVAL_EVERY:-50}
+    depends_on:
+      redis:
+        condition: service_healthy
+      learner:
+        condition: service_started
+    deploy:
       resources:
         limits:
           cpus: "1.0"

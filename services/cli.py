@@ -388,15 +388,32 @@ def learner_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: Vari
                                   min_replay=min_replay, tensorboard_dir=tensorboard_dir, device=device))
 
 
+@app.command("evaluator")
+def evaluator_cmd(redis_url: RedisOpt = None, run_id: RunOpt = None, variant: VariantOpt = None, seed: SeedOpt = None,
+                  config_file: ConfigOpt = None,
+                  eval_every: Annotated[int | None, typer.Option(
+                      help="env CRAR_EVAL_EVERY: fleet episodes between validations (default the config's)")] = None,
+                  max_evals: Annotated[int | None, typer.Option(help="stop after this many validations")] = None) -> None:
+    """Validation process: the newest weights on the config's validation episodes every N fleet episodes ->
+    `eval` records in the run's metrics.jsonl (as local training writes them)."""
+    from services.evaluator.main import main as evaluator_main
+
+    raise typer.Exit(evaluator_main(redis_url=redis_url, run_id=run_id, variant=variant, seed=seed,
+                                    config_file=config_file, eval_every=eval_every, max_evals=max_evals))
+
+
 @app.command("cluster")
 def cluster_cmd(actors: Annotated[int, typer.Option(min=1, help="actor processes")] = 2, redis_url: RedisOpt = None, run_id: RunOpt = None,
                 variant: VariantOpt = None, seed: SeedOpt = None,
                 run_dir: Annotated[Path, typer.Option(help="checkpoints and logs")] = Path("runs/cluster"),
-                duration: Annotated[float | None, typer.Option(help="seconds, then stop everything")] = None) -> None:
-    """Learner + N actors as local processes around a Redis (an already running one, or one started here)."""
+                duration: Annotated[float | None, typer.Option(help="seconds, then stop everything")] = None,
+                evaluator: Annotated[bool, typer.Option(
+                    help="also run the evaluator (validation every eval_every fleet episodes)")] = True) -> None:
+    """Learner + N actors (+ the evaluator) as local processes around a Redis (an already running one, or
+    one started here)."""
     from services.cluster import run_cluster
 
-    raise typer.Exit(run_cluster(actors, redis_url, run_id, variant, seed, run_dir, duration))
+    raise typer.Exit(run_cluster(actors, redis_url, run_id, variant, seed, run_dir, duration, evaluator))
 
 
 @app.command("plot")

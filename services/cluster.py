@@ -68,7 +68,7 @@ def redis_to_start(url: str, explicit: bool, free_port) -> tuple[int, str | None
 
 
 def run_cluster(n_actors: int, redis_url: str | None, run_id: str | None, variant: str | None, seed: int | None,
-                run_dir: Path, duration: float | None) -> int:
+                run_dir: Path, duration: float | None, evaluator: bool = True) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     explicit = redis_url or os.environ.get("CRAR_REDIS_URL")
     url = explicit or "redis://127.0.0.1:6379/0"
@@ -113,6 +113,8 @@ def run_cluster(n_actors: int, redis_url: str | None, run_id: str | None, varian
     spawn("learner", ["services.learner"], {"CRAR_TORCH_THREADS": env.get("CRAR_TORCH_THREADS", "1")})
     for i in range(n_actors):
         spawn(f"actor{i}", ["services.actor"], {"CRAR_ACTOR_ID": str(i)})
+    if evaluator:  # the validation local training runs in line (metrics.jsonl's eval records)
+        spawn("evaluator", ["services.evaluator"], {"CRAR_TORCH_THREADS": "1"})
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *a: stop.set())
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
@@ -126,7 +128,7 @@ def run_cluster(n_actors: int, redis_url: str | None, run_id: str | None, varian
             stop.wait(0.5)
     finally:
         signal.signal(signal.SIGINT, old)
-        for group in (procs[1:], procs[:1]):  # actors first (they flush what they hold), then the learner
+        for group in (procs[1:], procs[:1]):  # actors (they flush what they hold) and evaluator, then the learner
             for _, p in group:
                 if p.poll() is None:
                     p.send_signal(signal.SIGTERM)

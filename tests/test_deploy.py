@@ -62,7 +62,7 @@ def test_compose_file_validates_against_the_compose_spec():
     doc = load_compose()
     jsonschema.validate(doc, compose_schema())
     s = doc["services"]
-    assert set(s) == {"redis", "learner", "actor", "api"}
+    assert set(s) == {"redis", "learner", "actor", "evaluator", "api"}
     assert "ports" not in s["redis"]  # Redis is not published to the host
     assert "--requirepass" in s["redis"]["command"] and "--appendonly" in s["redis"]["command"]
     assert s["redis"]["healthcheck"] and s["api"]["healthcheck"]
@@ -188,7 +188,8 @@ def test_kustomize_renders_and_validates(overlay):
 
     docs = kustomize(ROOT / "k8s" / overlay)
     kinds = sorted(f"{d['kind']}/{d['metadata']['name']}" for d in docs)
-    assert {"StatefulSet/redis", "Deployment/learner", "Deployment/actor", "Deployment/api", "Service/api",
+    assert {"StatefulSet/redis", "Deployment/learner", "Deployment/actor", "Deployment/evaluator", "Deployment/api",
+            "Service/api",
             "Service/redis", "ConfigMap/crar-config", "Secret/crar-secrets",
             "PersistentVolumeClaim/checkpoints"} <= set(kinds)
     for d in docs:
@@ -197,7 +198,9 @@ def test_kustomize_renders_and_validates(overlay):
     assert by["Deployment/learner"]["spec"]["replicas"] == 1
     api = by["Deployment/api"]["spec"]["template"]["spec"]["containers"][0]
     assert api["livenessProbe"]["httpGet"]["path"] == "/healthz" and api["readinessProbe"]["httpGet"]["path"] == "/readyz"
-    for name in ("Deployment/learner", "Deployment/actor", "Deployment/api", "StatefulSet/redis"):
+    assert by["Deployment/evaluator"]["spec"]["replicas"] == 1  # more would repeat each validation
+    for name in ("Deployment/learner", "Deployment/actor", "Deployment/evaluator", "Deployment/api",
+                 "StatefulSet/redis"):
         c = by[name]["spec"]["template"]["spec"]["containers"][0]
         assert c["resources"]["requests"] and c["resources"]["limits"]
     if overlay == "overlays/large":

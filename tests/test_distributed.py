@@ -188,6 +188,33 @@ def test_killed_learner_resumes_from_its_checkpoint(cluster):
     assert meta["episode"] is not None and f"ckpt-{meta['episode']:06d}" in {p.name for p in ckpt_dir.iterdir()}
 
 
+def test_evaluator_validates_and_the_learner_logs_it(cluster):
+    """Issue 15: the evaluator process writes local training's `eval` records into the cluster's
+    metrics.jsonl (via the episode stream and the learner), and the learner's status shows the newest."""
+    c = cluster
+    c.start("learner", "services.learner", CRAR_PUBLISH_EVERY=10)
+    c.start("actor0", "services.actor", CRAR_ACTOR_ID=0)
+    c.start("evaluator", "services.evaluator", CRAR_EVAL_EVERY=2)
+    f = c.tmp / "run" / "metrics.jsonl"
+
+    def evals():
+        return [r["eval"] for r in map(json.loads, f.read_text().splitlines()) if "eval" in r] if f.exists() else []
+
+    got = c.wait(lambda: len(evals()) >= 2 and evals(), 240, "two validations in metrics.jsonl")
+    from crar_common.run_config import CRARConfig
+
+    cfg = CRARConfig.from_dict(json.loads(c.cfg_file.read_text()))
+    for e in got:
+        assert e["episodes"] == cfg.train.eval_episodes and 0.0 <= e["SR"] <= 1.0
+        assert abs(e["SR"] + e["CR"] + e["TR"] - 1.0) < 1e-9 and e["weights_version"] >= 1
+    assert got[0]["episode"] >= 2 and got[1]["episode"] >= got[0]["episode"] + 1
+    assert got[1]["episode"] // 2 > got[0]["episode"] // 2  # one per multiple of eval_every passed
+    st = c.wait(lambda: (s := c.status()) and s.get("last_eval") and s, 30, "the newest validation in /status")
+    assert st["last_eval"]["episode"] >= got[-1]["episode"]
+    episodes = [r for r in map(json.loads, f.read_text().splitlines()) if "eval" not in r]
+    assert [r["episode"] for r in episodes] == list(range(1, len(episodes) + 1))  # validations are not episodes
+
+
 def test_bad_settings_fail_fast_with_a_clear_message(tmp_path):
     env = {**os.environ, "CRAR_REDIS_URL": "redis://127.0.0.1:1/0", "CRAR_REDIS_WAIT_S": "0.5"}
     out = subprocess.run([sys.executable, "-m", "services.actor"], env=env, capture_output=True, text=True,

@@ -302,3 +302,43 @@ def test_refill_episodes_after_a_resume_do_not_count(tmp_path):
     c = LocalTrainer(cfg, tmp_path, resume=True, progress=False, tensorboard=False)
     assert c.episode == 5 and c.refill_episodes == b.refill_episodes  # kept in the checkpoint
     c.close()
+
+
+def test_next_validation_after_a_count():
+    from crar_common.training.evaluator_loop import next_eval_at
+
+    # by hand: every 50 fleet episodes; a count on a multiple waits for the next one
+    assert [next_eval_at(n, 50) for n in (0, 1, 49, 50, 51, 130)] == [50, 50, 50, 100, 100, 150]
+
+
+def test_the_cluster_evaluator_validates_as_local_training_does(tmp_path):
+    """Issue 15: the cluster's evaluator runs local training's validation (the same seeds, scene and
+    acting core) on the newest published weights, once each time the fleet's count passes a
+    multiple of eval_every; before any weights are published it waits."""
+    from crar_common.training.evaluator_loop import EvaluatorWorker
+    from crar_common.transport.weights import InMemoryWeightStore
+
+    cfg = tiny_config("crar", eval_episodes=3)
+    sent: list[dict] = []
+    counts = iter([None, {"episodes": 0}, {"episodes": 2}])
+    waiting = EvaluatorWorker(cfg, InMemoryWeightStore(cfg.hash), sent.append, lambda: next(counts), every=2)
+    assert [waiting.poll() for _ in range(3)] == [None, None, None] and waiting.next_at == 2 and not sent
+
+    tr = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
+    try:
+        tr.run(3)  # ends with a checkpoint: published weights == the actor's
+        local = tr.evaluate()
+        counts = iter([{"episodes": 0}, {"episodes": 1}, {"episodes": 2}, {"episodes": 3}, {"episodes": 5},
+                       {"episodes": 5}])
+        ev = EvaluatorWorker(cfg, tr.weights, sent.append, lambda: next(counts), every=2)
+        for _ in range(6):
+            ev.poll()
+    finally:
+        tr.close()
+    assert [r["eval"]["episode"] for r in sent] == [2, 5]  # at 2, not again at 3, at 5 (past 4), not again
+    for r in sent:
+        same = json.dumps({k: r["eval"][k] for k in local}, sort_keys=True) == json.dumps(local, sort_keys=True)
+        assert same and r["eval"]["episodes"] == 3  # (json: the rho columns are NaN with no success)
+        assert r["eval"]["weights_version"] == tr.weights.version
+    restarted = EvaluatorWorker(cfg, tr.weights, sent.append, lambda: {"episodes": 130}, every=50)
+    assert restarted.poll() is None and restarted.next_at == 150  # the next multiple, not the missed ones

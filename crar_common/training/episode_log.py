@@ -68,15 +68,22 @@ class FleetEpisodes:
         self.episode = 0
         self.recent: deque[str] = deque(maxlen=window)
         self.actor_steps: dict[str, int] = {}
+        self.last_eval: dict[str, Any] | None = None
 
     @property
     def env_steps(self) -> int:
         return sum(self.actor_steps.values())
 
     def poll(self, learner: dict[str, Any]) -> int:
-        """Log the episodes that arrived; `learner` adds sigma_stage, updates, wall_s and rates."""
+        """Log the episodes (and validations) that arrived; `learner` adds sigma_stage, updates, wall_s
+        and rates to each episode. Returns how many records arrived."""
         records = self.source.poll()
         for r in records:
+            if "eval" in r:  # the evaluator's validation (training/evaluator_loop.py): not an episode
+                self.last_eval = r["eval"]
+                if self.log is not None:
+                    self.log.write({"eval": r["eval"]}, int(r["eval"].get("episode") or self.episode))
+                continue
             self.episode += 1
             self.recent.append(r.get("outcome", ""))
             aid = str(r.get("actor_id"))
@@ -89,11 +96,12 @@ class FleetEpisodes:
 
     def state_dict(self) -> dict[str, Any]:
         return {"episode": self.episode, "recent": list(self.recent), "actor_steps": dict(self.actor_steps),
-                "offset": getattr(self.source, "offset", "0-0")}
+                "offset": getattr(self.source, "offset", "0-0"), "last_eval": self.last_eval}
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         self.episode = int(st["episode"])
         self.recent.extend(st["recent"])
         self.actor_steps = {k: int(v) for k, v in st["actor_steps"].items()}
+        self.last_eval = st.get("last_eval")
         if hasattr(self.source, "offset"):
             self.source.offset = st["offset"]

@@ -218,6 +218,7 @@ class LearnerService:
             except _transport_errors() as e:
                 log.debug("episode records unreadable: %s", e)
             st["episodes"] = self.episodes.episode
+            st["last_eval"] = self.episodes.last_eval  # the evaluator's newest validation, if any
         if self._tb is not None:
             for k in ("replay_size", "sigma_stage", "updates_per_s", "transitions_per_s", "policy_lag"):
                 self._tb.add_scalar(f"learner/{k}", float(st[k]), self.updates)

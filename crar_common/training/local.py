@@ -25,14 +25,13 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from crar_common.acting.observation import SensorInput
-from crar_common.agent import CRARAgent
 from crar_common.evaluation import evaluate
 from crar_common.replay.memory import ReplayBuffer, schema_kwargs
 from crar_common.run_config import CRARConfig
 from crar_common.training.actor_loop import ActorWorker
 from crar_common.training.dirlock import DirLock
 from crar_common.training.episode_log import EpisodeLog
+from crar_common.training.evaluator_loop import EvalPolicy
 from crar_common.training.learner_loop import LearnerService
 from crar_common.transport.codec import ChunkLayout
 from crar_common.transport.replay import InMemoryReplay
@@ -51,20 +50,6 @@ def make_replay(cfg: CRARConfig) -> InMemoryReplay:
     heldout = ReplayBuffer(cfg.predictor.heldout_size, **schema_kwargs(cfg)) if cfg.variant.predictor else None
     return InMemoryReplay(cfg.train.replay_capacity, cfg.hash, heldout, heldout_every(cfg),
                           ChunkLayout.for_config(cfg), schema_kwargs(cfg))
-
-
-class AgentEvalPolicy:
-    """Evaluate the actor's current weights: the acting core without exploration or correction."""
-
-    def __init__(self, actor: ActorWorker):
-        self.agent = CRARAgent(actor.params, correction=False)
-        self.name = actor.cfg.variant.name
-
-    def reset(self, env) -> None:
-        self.agent.reset()
-
-    def act(self, obs, info):
-        return self.agent.act(self.agent.observe(SensorInput.from_info(info)), correct=False).action
 
 
 def _hms(seconds: float) -> str:
@@ -260,7 +245,7 @@ class LocalTrainer:
 
     def evaluate(self) -> dict[str, Any]:
         t = self.cfg.train
-        res = evaluate(AgentEvalPolicy(self.actor), t.eval_scene, t.eval_episodes, t.eval_seed, self.cfg.env,
+        res = evaluate(EvalPolicy(self.actor.params, self.cfg.variant.name), t.eval_scene, t.eval_episodes, t.eval_seed, self.cfg.env,
                        progress=False)
         agg = res["aggregate"]
         self.last_eval = {"episode": self.episode, **agg}

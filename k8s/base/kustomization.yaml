@@ -11,6 +11,7 @@ resources:
   - redis.yaml
   - learner.yaml
   - actor.yaml
+  - evaluator.yaml
   - api.yaml
 secretGenerator:
   # replace these literals in an overlay (or use an external secret store) before deploying
