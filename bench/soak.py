@@ -5,14 +5,17 @@ time, with memory, stream length and policy lag sampled every minute (issue 17).
     python bench/soak.py --minutes 10 --out runs/soak-short
 
 Starts its own redis-server (append-only, on a free port), `python -m services.learner`, N x
-`python -m services.actor` and `python -m services.api` following the learner's checkpoints, as
-compose does. Each sample: RSS of every process (/proc/<pid>/status), Redis used memory, the
+`python -m services.actor`, `python -m services.evaluator` and `python -m services.api`
+following the learner's checkpoints, as compose does, all with one config whose replay holds
+`--replay-capacity` rows (default 30,000: full within the warm-up at this machine's pace, so
+the learner's replay and the capped Redis stream have stopped growing when growth is judged). Each sample: RSS of every process (/proc/<pid>/status), Redis used memory, the
 replay stream's length, the learner's updates / received / replay size / policy lag, /act
 latency and errors over the last interval, and ERROR lines in the processes' logs so far.
 Writes <out>/soak.csv and <out>/soak.png, and prints each process's RSS growth per hour
-measured after the warm-up (default: the first third of the run; the learner's replay is
-allocated up front, so growth is judged once it is full or the warm-up is over). Target: under
-10 % per hour, no ERROR lines. CI does not run it.
+measured after the warm-up (default: the first third of the run; the replay's arrays are
+allocated up front but their pages become resident as rows are written, so growth is judged once
+it is full). Target: process RSS growth under 10 % per hour, no ERROR lines (Redis memory is
+reported beside it). CI does not run it.
 """
 
 from __future__ import annotations
@@ -124,6 +127,9 @@ def main() -> int:
     ap.add_argument("--every", type=float, default=60.0, help="seconds between samples")
     ap.add_argument("--warmup", type=float, default=None, help="minutes excluded from the growth (default 1/3)")
     ap.add_argument("--variant", default="crar")
+    ap.add_argument("--replay-capacity", type=int, default=30_000,
+                    help="rows; small enough that the learner's replay and the Redis stream are full after "
+                         "the warm-up, so what grows after it is not the replay filling (0: the config's)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "soak")
     a = ap.parse_args()
     out = a.out.resolve()
@@ -136,6 +142,12 @@ def main() -> int:
            "CRAR_VARIANT": a.variant, "CRAR_CHECKPOINT_DIR": str(work / "run" / "checkpoints"),
            "CRAR_CHECKPOINT_EVERY": "2000", "CRAR_TORCH_THREADS": "1", "CRAR_API_TOKEN": TOKEN,
            "CRAR_LOG_LEVEL": "INFO"}
+    if a.replay_capacity:  # one config file for every process (the weights carry its hash)
+        from crar_common.run_config import make_config
+
+        cfg_file = work / "config.json"
+        cfg_file.write_text(json.dumps(make_config(a.variant, replay_capacity=a.replay_capacity).to_dict()))
+        env["CRAR_CONFIG_FILE"] = str(cfg_file)
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
 
@@ -149,6 +161,7 @@ def main() -> int:
     spawn("learner", ["services.learner"])
     for i in range(a.actors):
         spawn(f"actor{i}", ["services.actor"], CRAR_ACTOR_ID=str(i))
+    spawn("evaluator", ["services.evaluator"])  # the cluster's validation, as crar cluster runs it
     spawn("api", ["services.api", "--host", "127.0.0.1", "--port", str(aport), "--checkpoint",
                   str(work / "run" / "checkpoints"), "--wait-for-checkpoint", "--redis-url", url, "--run-id", "soak"])
     from crar_common.transport.keys import Keys
@@ -160,6 +173,15 @@ def main() -> int:
     print(f"soak: {a.minutes:g} min, {a.actors} actors, {a.rate:g} /act per s; samples every {a.every:g} s "
           f"in {out / 'soak.csv'}", flush=True)
     try:
+        deadline = time.monotonic() + 180  # the load starts once the API answers (its imports take seconds)
+        while time.monotonic() < deadline:
+            try:
+                c = http.client.HTTPConnection("127.0.0.1", aport, timeout=2)
+                c.request("GET", "/healthz")
+                if c.getresponse().status == 200:
+                    break
+            except OSError:
+                time.sleep(0.5)
         load.start()
         while (el := time.monotonic() - t0) < a.minutes * 60:
             time.sleep(min(a.every, a.minutes * 60 - el))
@@ -210,6 +232,8 @@ def main() -> int:
         y = np.array([float(r[k]) for r in rows])
         report["growth_pct_per_h"][k] = round(growth_per_hour(t, y, warm), 2)
     report["stream_len_max"] = max(r["stream_len"] for r in rows)
+    report["replay_full_at_min"] = next((r["minute"] for r in rows if a.replay_capacity
+                                         and r["replay_size"] >= a.replay_capacity), None)
     report["policy_lag_median"] = float(np.median([r["policy_lag"] for r in rows]))
     (out / "soak.json").write_text(json.dumps(report, indent=1))
     import matplotlib
@@ -236,7 +260,9 @@ def main() -> int:
     fig.tight_layout()
     fig.savefig(out / "soak.png")
     print(json.dumps(report, indent=1))
-    ok = all(v < 10 for v in report["growth_pct_per_h"].values() if v == v) and not sum(report["error_lines"].values())
+    # the target is on the processes' memory; Redis's is reported (it holds the stream, capped)
+    ok = (all(v < 10 for k, v in report["growth_pct_per_h"].items() if k.startswith("rss_") and v == v)
+          and not sum(report["error_lines"].values()))
     print("soak:", "within target" if ok else "target missed (RSS growth >= 10 %/h or ERROR lines)")
     return 0 if ok else 1
 
