@@ -78,11 +78,18 @@ def also_label(method: str, seed: int, profile: Profile) -> str:
 def eval_jobs(out: Path, profile: Profile) -> list[tuple[str, str, str]]:
     """(policy, label, scene) for every run of the profile (both checkpoints where the profile has
     `also_checkpoint`) and ORCA."""
-    refs = [(ORCA, ORCA, ORCA)] + [(str(run_checkpoint(out, profile, m, s)), f"{m}-s{s}", m) for m, s in profile.jobs()]
-    if profile.also_checkpoint:
-        refs += [(str(run_checkpoint(out, profile, m, s, profile.also_checkpoint)), also_label(m, s, profile), m)
-                 for m, s in profile.jobs()]
+    refs = [(ORCA, ORCA, ORCA)] + [(str(run_checkpoint(out, profile, m, s, which)), label, m)
+                                   for label, m, s, which in _run_labels(profile)]
     return [(p, label, sc) for sc in profile.eval_scenes for p, label, m in refs if sc in profile.scenes_for(m)]
+
+
+def _run_labels(profile: Profile) -> list[tuple[str, str, int, str | None]]:
+    """(label, method, seed, checkpoint) of every evaluated run checkpoint: the tables' one (None =
+    the profile's), then the other where the profile has `also_checkpoint`."""
+    out = [(f"{m}-s{s}", m, s, None) for m, s in profile.jobs()]
+    if profile.also_checkpoint:
+        out += [(also_label(m, s, profile), m, s, profile.also_checkpoint) for m, s in profile.jobs()]
+    return out
 
 
 def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
@@ -118,10 +125,7 @@ def load_results(out: Path, profile: Profile) -> dict[tuple[str, str], dict]:
 
 def result_labels(profile: Profile) -> list[tuple[str, str]]:
     """(label, method) of every stored evaluation of a profile: ORCA, each run, each run's other checkpoint."""
-    labels = [(ORCA, ORCA)] + [(f"{m}-s{s}", m) for m, s in profile.jobs()]
-    if profile.also_checkpoint:
-        labels += [(also_label(m, s, profile), m) for m, s in profile.jobs()]
-    return labels
+    return [(ORCA, ORCA)] + [(label, m) for label, m, _, _ in _run_labels(profile)]
 
 
 def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: Path = Path("models")) -> str:

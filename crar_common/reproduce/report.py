@@ -107,6 +107,23 @@ def collisions_md(results: dict, profile: Profile, scenes: tuple[str, ...]) -> s
     return "\n".join(rows)
 
 
+def training_episodes(out: Path, method: str, seed: int) -> list[dict]:
+    """A run's training-episode records in episode order (the last record of an episode logged
+    twice, as after a resume; no refill or validation records)."""
+    eps = {}
+    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if "success_rate_20" in r and "episode" in r:
+            eps[r["episode"]] = r
+    return [eps[e] for e in sorted(eps)]
+
+
+def first_episode_at(out: Path, method: str, seed: int, level: float = 0.9) -> int | None:
+    """First episode (>= 20) at which the 20-episode training success rate reaches `level`."""
+    return next((r["episode"] for r in training_episodes(out, method, seed)
+                 if r["episode"] >= 20 and r["success_rate_20"] >= level), None)
+
+
 def convergence(out: Path, profile: Profile, level: float = 0.9) -> str:
     """First episode at which the 20-episode training success rate reaches `level`, per seed."""
     rows = [f"| method | episode where 20-episode training SR first >= {level:.1f}, per seed | final 20-episode "
@@ -114,13 +131,8 @@ def convergence(out: Path, profile: Profile, level: float = 0.9) -> str:
     for m in profile.methods:
         firsts, finals, corr = [], [], []
         for s in profile.seeds[m]:
-            eps = {}
-            for line in (run_dir(out, m, s) / "metrics.jsonl").read_text().splitlines():
-                r = json.loads(line)
-                if "success_rate_20" in r:
-                    eps[r["episode"]] = r
-            ordered = [eps[e] for e in sorted(eps)]
-            hit = next((r["episode"] for r in ordered if r["episode"] >= 20 and r["success_rate_20"] >= level), None)
+            ordered = training_episodes(out, m, s)
+            hit = first_episode_at(out, m, s, level)
             firsts.append("never" if hit is None else str(hit))
             finals.append(f"{ordered[-1]['success_rate_20']:.2f}" if ordered else "-")
             corr.append("on" if ordered and ordered[-1]["correction_on"] else "off")
@@ -152,16 +164,6 @@ def k_eta_md(out: Path, profile: Profile) -> str:
             e = switch_off_episode(out, m, s)
             rows.append(f"| {LABELS[m]} seed {s} | {'still on at the end' if e is None else e} |")
     return "\n".join(rows)
-
-
-def first_episode_at(out: Path, method: str, seed: int, level: float = 0.9) -> int | None:
-    """First episode (>= 20) at which the 20-episode training success rate reaches `level`."""
-    eps = {}
-    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        if "success_rate_20" in r:
-            eps[r["episode"]] = r
-    return next((e for e in sorted(eps) if e >= 20 and eps[e]["success_rate_20"] >= level), None)
 
 
 def convergence_summary(out: Path, profile: Profile, level: float = 0.9) -> str:
