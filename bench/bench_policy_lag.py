@@ -74,6 +74,7 @@ def main() -> int:
     ap.add_argument("--actors", type=int, default=2)
     ap.add_argument("--settle", type=float, default=60.0, help="seconds of learning before sampling")
     ap.add_argument("--variant", default="crar")
+    ap.add_argument("--out", type=Path, help="also write the samples and medians here (JSON)")
     a = ap.parse_args()
     got: dict[str, list[float]] = {"before": [], "after": []}
     for r in range(a.rounds):
@@ -84,8 +85,12 @@ def main() -> int:
             print(f"round {r} pull {arm} the wait: {len(lags)} samples, median lag "
                   f"{statistics.median(lags) if lags else float('nan'):.1f} updates", flush=True)
     med = {k: statistics.median(v) if v else float("nan") for k, v in got.items()}
-    print(json.dumps({"median_policy_lag_updates": med, "samples": {k: len(v) for k, v in got.items()},
-                      "ratio_before_over_after": med["before"] / med["after"] if med["after"] else None}, indent=1))
+    res = {"median_policy_lag_updates": med, "samples": {k: len(v) for k, v in got.items()},
+           "ratio_before_over_after": med["before"] / med["after"] if med["after"] else None}
+    print(json.dumps(res, indent=1))
+    if a.out is not None:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps({**res, "args": {k: str(v) for k, v in vars(a).items()}, "lags": got}, indent=1))
     return 0
 
 
