@@ -89,7 +89,6 @@ services:
     command: ["crar", "evaluator"]
     environment:
       <<: *crar-env
-      CRAR_EVAL_EVERY: ${CRAR_EVAL_EVERY:-50}
     depends_on:
       redis:
         condition: service_healthy

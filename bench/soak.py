@@ -12,9 +12,9 @@ the learner's replay and the capped Redis stream have stopped growing when growt
 replay stream's length, the learner's updates / received / replay size / policy lag, /act
 latency and errors over the last interval, and ERROR lines in the processes' logs so far.
 Writes <out>/soak.csv and <out>/soak.png, and prints each process's RSS growth per hour
-measured after the warm-up (default: the first third of the run; the replay's arrays are
-allocated up front but their pages become resident as rows are written, so growth is judged once
-it is full). Target: process RSS growth under 10 % per hour, no ERROR lines (Redis memory is
+measured after the warm-up (default: the first third of the run, or later if the replay is not
+full by then: its arrays are allocated up front but their pages become resident as rows are
+written, so growth is judged once it is full). Target: process RSS growth under 10 % per hour, no ERROR lines (Redis memory is
 reported beside it). CI does not run it.
 """
 
@@ -174,14 +174,19 @@ def main() -> int:
           f"in {out / 'soak.csv'}", flush=True)
     try:
         deadline = time.monotonic() + 180  # the load starts once the API answers (its imports take seconds)
-        while time.monotonic() < deadline:
+        while True:
+            c = http.client.HTTPConnection("127.0.0.1", aport, timeout=2)
             try:
-                c = http.client.HTTPConnection("127.0.0.1", aport, timeout=2)
                 c.request("GET", "/healthz")
                 if c.getresponse().status == 200:
                     break
-            except OSError:
-                time.sleep(0.5)
+            except (OSError, http.client.HTTPException):
+                pass
+            finally:
+                c.close()
+            if time.monotonic() > deadline:
+                raise SystemExit(f"soak: the API did not answer /healthz within 180 s (log: {logs['api']})")
+            time.sleep(0.5)
         load.start()
         while (el := time.monotonic() - t0) < a.minutes * 60:
             time.sleep(min(a.every, a.minutes * 60 - el))
@@ -226,14 +231,16 @@ def main() -> int:
     if not rows:
         return 1
     t = np.array([r["minute"] for r in rows], float)
+    full_at = next((r["minute"] for r in rows if a.replay_capacity and r["replay_size"] >= a.replay_capacity), None)
+    if full_at is not None and full_at > warm:  # growth is judged once the replay is full
+        warm = full_at
     report = {"minutes": float(t[-1]), "warmup_min": warm, "error_lines": error_lines(logs),
               "act_errors": int(sum(r["act_errors"] for r in rows)), "growth_pct_per_h": {}}
     for k in [k for k in rows[-1] if k.startswith("rss_")] + ["redis_mb"]:
         y = np.array([float(r[k]) for r in rows])
         report["growth_pct_per_h"][k] = round(growth_per_hour(t, y, warm), 2)
     report["stream_len_max"] = max(r["stream_len"] for r in rows)
-    report["replay_full_at_min"] = next((r["minute"] for r in rows if a.replay_capacity
-                                         and r["replay_size"] >= a.replay_capacity), None)
+    report["replay_full_at_min"] = full_at
     report["policy_lag_median"] = float(np.median([r["policy_lag"] for r in rows]))
     (out / "soak.json").write_text(json.dumps(report, indent=1))
     import matplotlib

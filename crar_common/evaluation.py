@@ -82,14 +82,22 @@ def run_episode(env: NavEnv, policy, seed: int, index: int = 0) -> tuple[Episode
     return m, {"path": np.array(path), "spec": env.episode}
 
 
+class EvaluationStopped(Exception):
+    """`evaluate(stop=...)` was asked to stop between two episodes: no result."""
+
+
 def evaluate(policy, scene: str, episodes: int = 100, seed: int = 0, config: EnvConfig | None = None,
-             progress: bool = True, keep_paths: bool = False) -> dict[str, Any]:
+             progress: bool = True, keep_paths: bool = False, stop=None) -> dict[str, Any]:
+    """`episodes` seeded episodes of `scene`; `stop` (a threading.Event) set raises EvaluationStopped
+    before the next episode."""
     env = NavEnv(scene, config)
     results, paths = [], []
     try:
         bar = tqdm(range(episodes), desc=f"eval {getattr(policy, 'name', 'policy')} on {scene}", disable=not progress,
                    unit="ep")
         for i in bar:
+            if stop is not None and stop.is_set():
+                raise EvaluationStopped(f"stopped after {i} of {episodes} episodes")
             m, extra = run_episode(env, policy, episode_seed(seed, i), i)
             results.append(m)
             if keep_paths:

@@ -342,3 +342,52 @@ def test_the_cluster_evaluator_validates_as_local_training_does(tmp_path):
         assert r["eval"]["weights_version"] == tr.weights.version
     restarted = EvaluatorWorker(cfg, tr.weights, sent.append, lambda: {"episodes": 130}, every=50)
     assert restarted.poll() is None and restarted.next_at == 150  # the next multiple, not the missed ones
+
+
+def test_the_evaluator_stops_mid_validation_and_idles_when_disabled(tmp_path):
+    """A stop asked for during a validation ends it between episodes with nothing sent (the process
+    exits within its grace period); eval_every 0 idles instead of failing the cluster."""
+    import threading
+
+    from crar_common.training.evaluator_loop import EvaluatorWorker
+    from crar_common.transport.weights import InMemoryWeightStore
+
+    cfg = tiny_config("crar", eval_episodes=3)
+    store = InMemoryWeightStore(cfg.hash)
+    store.publish(InferencePolicy(cfg.td3, cfg.predictor, cfg.env.robot).state_dict(), trusted=[False] * 3)
+    sent: list[dict] = []
+    counts = iter([{"episodes": 0}, {"episodes": 4}, {"episodes": 4}])
+    ev = EvaluatorWorker(cfg, store, sent.append, lambda: next(counts), every=2)
+    assert ev.poll() is None and ev.next_at == 2
+    ev.stop.set()
+    assert ev.poll() is None and not sent and ev.next_at == 2  # stopped before an episode: not sent, still due
+    ev.stop.clear()
+    assert ev.poll()["episode"] == 4 and len(sent) == 1 and ev.next_at == 6  # the same validation, finished
+    off = EvaluatorWorker(cfg, store, sent.append, lambda: {"episodes": 100}, every=0)
+    stop = threading.Event()
+    t = threading.Thread(target=off.run, args=(stop,))
+    t.start()
+    time.sleep(0.3)
+    assert t.is_alive() and off.poll() is None  # idles, never validates
+    stop.set()
+    t.join(5)
+    assert not t.is_alive() and len(sent) == 1  # only the first evaluator's
+
+
+def test_fleet_episodes_skip_a_malformed_validation_record(tmp_path):
+    from crar_common.training.episode_log import EpisodeLog, FleetEpisodes
+
+    class Source:
+        def __init__(self):
+            self.batches = [[{"eval": "SR 0.5"}, {"eval": {"episode": 3, "SR": 0.5}},
+                             {"actor_id": 0, "episode": 1, "outcome": "success", "env_steps": 50}]]
+
+        def poll(self):
+            return self.batches.pop(0) if self.batches else []
+
+    log = EpisodeLog(tmp_path)  # with TensorBoard: a record without CR / TR / rho_T is not fatal
+    fleet = FleetEpisodes(log, Source())
+    assert fleet.poll({"updates": 7}) == 3 and fleet.episode == 1 and fleet.last_eval == {"episode": 3, "SR": 0.5}
+    log.close()
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0] == {"eval": {"episode": 3, "SR": 0.5}} and rows[1]["episode"] == 1 and len(rows) == 2

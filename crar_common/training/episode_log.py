@@ -9,10 +9,12 @@ actor's id and its own episode index beside the run-wide one.
 from __future__ import annotations
 
 import json
+import logging
 from collections import deque
 from pathlib import Path
 from typing import Any
 
+log = logging.getLogger(__name__)
 EPISODE_SCALARS = ("return", "steps", "corrected_steps", "k_eta", "sigma_stage", "success_rate_20")
 EVAL_SCALARS = ("SR", "CR", "TR", "rho_T")
 
@@ -40,8 +42,10 @@ class EpisodeLog:
         if self._tb is None:
             return
         if "eval" in record:
-            for k in EVAL_SCALARS:
-                self._tb.add_scalar(f"eval/{k}", record["eval"][k], step)
+            for k in EVAL_SCALARS:  # a value missing or not a number is left out, never fatal
+                v = record["eval"].get(k)
+                if isinstance(v, int | float) and not isinstance(v, bool):
+                    self._tb.add_scalar(f"eval/{k}", float(v), step)
         elif not record.get("refill"):
             for k in EPISODE_SCALARS:
                 if record.get(k) is not None:
@@ -80,9 +84,13 @@ class FleetEpisodes:
         records = self.source.poll()
         for r in records:
             if "eval" in r:  # the evaluator's validation (training/evaluator_loop.py): not an episode
-                self.last_eval = r["eval"]
+                ev = r["eval"]
+                if not isinstance(ev, dict) or not isinstance(ev.get("episode", 0), int):
+                    log.warning("malformed validation record skipped: %.200s", r)
+                    continue
+                self.last_eval = ev
                 if self.log is not None:
-                    self.log.write({"eval": r["eval"]}, int(r["eval"].get("episode") or self.episode))
+                    self.log.write({"eval": ev}, int(ev.get("episode") or self.episode))
                 continue
             self.episode += 1
             self.recent.append(r.get("outcome", ""))

@@ -21,7 +21,7 @@ from typing import Any
 from crar_common.acting.observation import SensorInput
 from crar_common.acting.params import ActingParams
 from crar_common.agent import CRARAgent
-from crar_common.evaluation import evaluate
+from crar_common.evaluation import EvaluationStopped, evaluate
 from crar_common.run_config import CRARConfig
 
 log = logging.getLogger(__name__)
@@ -51,10 +51,9 @@ class EvaluatorWorker:
                  progress: Callable[[], dict | None], every: int | None = None,
                  status_sink: Callable[[dict], None] | None = None, poll_s: float = 1.0):
         self.cfg, self.weights, self.sink, self.progress = cfg, weights, sink, progress
-        self.every = int(every or cfg.train.eval_every)
-        if self.every < 1:
-            raise ValueError("the evaluator needs train.eval_every >= 1")
+        self.every = int(cfg.train.eval_every if every is None else every)  # 0: validation disabled
         self.status_sink, self.poll_s = status_sink, poll_s
+        self.stop = Event()  # set by run()'s caller: a validation under way ends between episodes
         self.next_at: int | None = None  # set from the learner's count at the first status read
         self.evaluations = 0
         self.last: dict[str, Any] | None = None
@@ -79,7 +78,7 @@ class EvaluatorWorker:
         t = self.cfg.train
         t0 = time.perf_counter()
         res = evaluate(EvalPolicy(params, self.cfg.variant.name), t.eval_scene, t.eval_episodes, t.eval_seed,
-                       self.cfg.env, progress=False)
+                       self.cfg.env, progress=False, stop=self.stop)
         rec = {"episode": episode, **res["aggregate"], "weights_version": blob.version,
                "updates": blob.meta.get("updates"), "eval_s": time.perf_counter() - t0}
         self.sink({"eval": rec})
@@ -91,30 +90,50 @@ class EvaluatorWorker:
 
     def poll(self) -> dict[str, Any] | None:
         """One look at the learner's count; validates when a multiple of ``every`` was passed."""
+        self._flush()
+        if self.every < 1:
+            return None
         n = self._episodes()
         if n is None:
             return None
         if self.next_at is None:  # a (re)started evaluator: the next multiple, not the missed ones
-            self.next_at = next_eval_at(n, self.every) if n else self.every
+            self.next_at = next_eval_at(n, self.every)
         if n < self.next_at:
             return None
         try:
             rec = self.evaluate_newest(n)
-        except Exception as e:  # Redis away mid-way: the next poll tries again
-            log.warning("validation at fleet episode %d failed: %s", n, e)
+        except EvaluationStopped:
             return None
-        if rec is not None:
+        except Exception as e:  # skipped, not retried every poll (a fault that stays would spin a core)
+            log.warning("validation at fleet episode %d failed, skipped to the next: %s", n, e)
+            self.next_at = next_eval_at(n, self.every)
+            return None
+        if rec is not None:  # None: nothing published yet, try again at the next poll
             self.next_at = next_eval_at(n, self.every)
         return rec
 
+    def _flush(self) -> None:
+        """Send records the sink holds back from a Redis outage (it sends them at its next call)."""
+        flush = getattr(self.sink, "flush", None)
+        if flush is not None:
+            flush()
+
     def run(self, stop: Event | None = None, max_evals: int | None = None) -> int:
-        stop = stop or Event()
-        while not stop.is_set() and (max_evals is None or self.evaluations < max_evals):
+        if stop is not None:
+            self.stop = stop
+        if self.every < 1:
+            log.info("train.eval_every is 0: validation disabled, idle until stopped")
+        warned = False
+        while not self.stop.is_set() and (max_evals is None or self.evaluations < max_evals):
             self.poll()
+            if self.every >= 1 and self.next_at is None and not warned and self.evaluations == 0:
+                warned = True  # said once: no learner yet, or one without the episode log
+                log.info("waiting for the learner's fleet episode count (its status, with the episode log on)")
             if self.status_sink is not None:
                 try:
                     self.status_sink({"evaluations": self.evaluations, "next_at": self.next_at, "last": self.last})
                 except Exception as e:
                     log.debug("evaluator status not sent: %s", e)
-            stop.wait(self.poll_s)
+            self.stop.wait(self.poll_s)
+        self._flush()
         return self.evaluations

@@ -34,6 +34,10 @@ class RedisEpisodeSink:
             self.dropped += 1
             log.warning("episode records: %d dropped while Redis was away (metrics only)", self.dropped)
         self.pending.append(json.dumps(record, default=float))
+        self.flush()
+
+    def flush(self) -> None:
+        """Send what is held back; what Redis refuses stays for the next call."""
         try:
             while self.pending:
                 self.client.xadd(self.keys.episodes, {"r": self.pending[0]}, maxlen=MAXLEN, approximate=True)

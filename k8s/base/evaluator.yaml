@@ -4,6 +4,8 @@ metadata:
   name: evaluator
 spec:
   replicas: 1  # one validation per eval_every fleet episodes; more replicas would repeat it
+  strategy:
+    type: Recreate  # not two evaluators during a rollout
   selector:
     matchLabels:
       app.kubernetes.io/name: evaluator

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import threading
 
 from pydantic import Field
@@ -29,7 +28,7 @@ log = logging.getLogger("crar.evaluator")
 
 
 class EvaluatorSettings(CommonSettings):
-    eval_every: int | None = Field(None, ge=1)  # fleet episodes between validations; default the config's
+    eval_every: int | None = Field(None, ge=0)  # fleet episodes between validations; default the config's; 0 off
     max_evals: int | None = Field(None, ge=1)
     torch_threads: int = Field(1, ge=1)
 
@@ -55,11 +54,7 @@ def build_evaluator(s: EvaluatorSettings) -> EvaluatorWorker:
 def main(**flags) -> int:
     s = build_settings(EvaluatorSettings, flags)
     setup_logging(s.log_level)
-    try:
-        worker = build_evaluator(s)
-    except ValueError as e:  # eval_every 0 in the config: nothing to do
-        print(f"crar evaluator: {e}", file=sys.stderr)
-        return 2
+    worker = build_evaluator(s)
     stop = threading.Event()
     install_stop_handlers(stop)
     n = worker.run(stop, max_evals=s.max_evals)
