@@ -11,7 +11,8 @@ Run by .ci/run on every submission, as root on a Debian machine (it installs wha
      crar image as Redis and no registry, a fresh engine's ``up --build`` pulls it first), the crar image as
      Redis (no registry) and free host ports; pip in the build trusts the host's CA bundle and
      takes the local CPU torch wheel (docker/extra/, git-ignored);
-  4. every container healthy (their healthchecks run: redis-cli ping, ``crar alive``, /readyz);
+  4. every container healthy, the evaluator's too (their healthchecks run: redis-cli ping,
+     ``crar alive``, /readyz);
   5. the learner's env steps and weights version grow (read through the API's /status);
   6. /act answers from the API container with a model version the learner published;
   7. ``docker kill`` one actor: training goes on with the other; Docker's restart policy treats
@@ -202,7 +203,8 @@ def main() -> int:
             def all_healthy():
                 c = containers()
                 print("   " + ", ".join(sorted(c.values())), flush=True)
-                return len(c) == 5 and all(v.endswith(":healthy") for v in c.values())
+                # redis, learner, 2 actors, evaluator, api
+                return len(c) == 6 and all(v.endswith(":healthy") for v in c.values())
 
             wait("every container healthy", all_healthy, a.timeout, every=5)
 
