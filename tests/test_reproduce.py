@@ -248,7 +248,12 @@ def test_runs_are_archived_and_committed_as_they_finish_and_a_new_session_import
     assert rest[0]["episodes"] == 2 and rest[0]["resumed_from_episode"] == 1
     from crar_common.reproduce.pipeline import archive_run
 
-    archive_run(TINY_PAPER, out2, arch, "crar", 1)  # finished: the snapshot's trainer state goes
+    # the session ends before its evaluation: the snapshot archives it as finished, weights-only
+    assert snapshot_unfinished(TINY_PAPER, out2, arch) == ["crar-s1 (finished, not evaluated yet)"]
+    assert (run_dir(arch, "crar", 1) / "done.json").exists()
+    assert sorted(p.name for p in (run_dir(arch, "crar", 1) / "checkpoints").iterdir()) == ["best", "ckpt-000002"]
+    assert set(read_meta(run_dir(arch, "crar", 1) / "checkpoints" / "ckpt-000002")["files"]) == {"weights.safetensors"}
+    archive_run(TINY_PAPER, out2, arch, "crar", 1)  # again, as after its evaluation: the same files
     assert sorted(p.name for p in (run_dir(arch, "crar", 1) / "checkpoints").iterdir()) == ["best", "ckpt-000002"]
     import shutil
 

@@ -213,7 +213,9 @@ def snapshot_unfinished(profile: Profile, out: Path, dest: Path) -> list[str]:
     optimisers, counters, about 4 MB) but without the replay (hundreds of MB), the `best`
     checkpoint weights-only, the log and config. A run resumed from it refills its replay with
     the current policy first; those refill episodes are not counted (`LocalTrainer.refilling`).
-    Returns the checkpoints written."""
+    A run that finished training but is not in the archive yet (the session ended during its
+    evaluation) is archived as finished, without evaluations: the next session's `--done-only`
+    evaluates it. Returns the checkpoints written."""
     import shutil
 
     from crar_common.reproduce.train import is_done, run_dir
@@ -221,7 +223,12 @@ def snapshot_unfinished(profile: Profile, out: Path, dest: Path) -> list[str]:
     written = []
     for m, s in profile.jobs():
         src_dir = run_dir(out, m, s)
-        if is_done(out, profile, m, s) or not (src_dir / "checkpoints").is_dir():
+        if is_done(out, profile, m, s):
+            if not (run_dir(dest, m, s) / "done.json").exists():
+                archive_run(profile, out, dest, m, s)
+                written.append(f"{m}-s{s} (finished, not evaluated yet)")
+            continue
+        if not (src_dir / "checkpoints").is_dir():
             continue
         newest = ckpt.latest_valid(src_dir / "checkpoints")
         if newest is None:
