@@ -274,6 +274,13 @@ def reproduce_cmd(
                 import_archive(prof, archive_to, out)
             prof = finished_profile(prof, out)
             stages = tuple(s for s in stages if s != "train")
+            if "eval" not in stages:  # a report of what is evaluated; finished runs still to evaluate are named
+                from crar_common.reproduce.evaluate import evaluated_profile
+
+                prof, left = evaluated_profile(prof, out)
+                if left:
+                    typer.echo(f"finished but not evaluated yet, left out of the report: {', '.join(left)} "
+                               "(add --stage eval)", err=True)
         path = reproduce(prof, out, report, stages, progress=not no_progress, remeasure=remeasure,
                          archive_to=archive_to, commit=commit)
     except KeyboardInterrupt:

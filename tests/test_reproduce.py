@@ -323,3 +323,18 @@ def test_shipped_models_have_cards_and_resolve_without_a_seed_suffix(tmp_path):
     assert shipped_model(tmp_path / "td3") is None
     r = CliRunner().invoke(app, ["models", str(tmp_path / "nothing")])
     assert r.exit_code == 2 and "no models" in r.output
+
+
+def test_a_report_without_eval_covers_the_evaluated_runs(tmp_path):
+    """A run that finished but is not evaluated yet (a session ended during its evaluation) is left
+    out of a report built without the eval stage, and named."""
+    from crar_common.reproduce.evaluate import _run_labels, evaluated_profile
+
+    prof = replace(TINY_PAPER, seeds={"crar": (0, 1), "td3": (0,)})
+    for label, m, s, _ in _run_labels(prof):
+        for sc in prof.scenes_for(m):
+            if not (m == "crar" and s == 1 and sc == prof.scenes_for(m)[-1]):  # crar-s1 misses one scene
+                result_path(tmp_path, label, sc).parent.mkdir(parents=True, exist_ok=True)
+                result_path(tmp_path, label, sc).write_text("{}")
+    got, left = evaluated_profile(prof, tmp_path)
+    assert got.seeds == {"crar": (0,), "td3": (0,)} and left == ["crar-s1"]

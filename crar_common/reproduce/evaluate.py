@@ -92,6 +92,20 @@ def _run_labels(profile: Profile) -> list[tuple[str, str, int, str | None]]:
     return out
 
 
+def evaluated_profile(profile: Profile, out: Path) -> tuple[Profile, list[str]]:
+    """The profile cut down to the runs with every evaluation stored (both checkpoints, every
+    scene), for a report without an eval stage; and the runs left out ("crar-s1")."""
+    from dataclasses import replace
+
+    missing = {(m, s) for label, m, s, _ in _run_labels(profile) for sc in profile.scenes_for(m)
+               if not result_path(out, label, sc).exists()}
+    seeds = {m: tuple(s for s in ss if (m, s) not in missing) for m, ss in profile.seeds.items()}
+    seeds = {m: ss for m, ss in seeds.items() if ss}
+    if not seeds:
+        raise FileNotFoundError(f"no evaluated run of the {profile.name} profile in {out}: evaluate first")
+    return replace(profile, seeds=seeds), sorted(f"{m}-s{s}" for m, s in missing)
+
+
 def evaluate_all(profile: Profile, out: Path, progress: bool = True) -> None:
     todo = []
     for policy, label, scene in eval_jobs(out, profile):
