@@ -4,6 +4,12 @@ Run: ``python bench/bench_learner.py [--threads 2] [--iters 40] [--rounds 5]``. 
 and the 10-90 percentile spread in ms. The reference matmul row calibrates the machine: on a
 shared VM the same code varies by 2-3x over minutes, so compare rows from one run only.
 Budget (task brief): TD3 + predictor update <= 15 ms with 2 threads; predict() < 0.1 ms.
+
+The roofline rows (issue 13: "the learner at the hardware's limit") count each update's
+floating-point operations with torch's own ``FlopCounterMode`` (matmuls and convolutions,
+forward and backward) and divide by the measured time; the floor is the time those FLOPs would
+take at the rate of the reference matmul (the hidden layers' own shape) and of a large
+1024^3 matmul (about the best this CPU's BLAS does), measured in the same run.
 """
 
 from __future__ import annotations
@@ -23,6 +29,11 @@ from crar_common.agents import (
     TD3Learner,
 )
 from crar_common.replay import ReplayBuffer
+
+try:
+    from torch.utils.flop_counter import FlopCounterMode
+except ImportError:  # older torch
+    FlopCounterMode = None
 
 
 def _timed(fn: Callable[[], object], iters: int) -> list[float]:
@@ -65,6 +76,16 @@ def _fill(buffer: ReplayBuffer, n: int, rng: np.random.Generator) -> None:
     )
 
 
+def count_flops(fn: Callable[[], object], calls: int = 1) -> float:
+    """FLOPs of one call of fn (mean over ``calls``: the TD3 actor steps every 2nd update)."""
+    if FlopCounterMode is None:
+        return float("nan")
+    with FlopCounterMode(display=False) as counter:
+        for _ in range(calls):
+            fn()
+    return counter.get_total_flops() / calls
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--threads", type=int, default=2)
@@ -100,9 +121,11 @@ def main() -> None:
         pred.net(s1, f1).clamp(0.0, 1.0).numpy()
 
     ref_a, ref_b = torch.rand(512, 256), torch.rand(256, 256)
+    big_a, big_b = torch.rand(1024, 1024), torch.rand(1024, 1024)
     n = args.iters
     steps = {
         "reference matmul 512x256x256": (lambda: ref_a @ ref_b, n),
+        "large matmul 1024^3": (lambda: big_a @ big_b, max(3, n // 4)),
         "replay.sample(512)": (lambda: buffer.sample(512, rng), n),
         "TD3 update (critic + actor/2)": (lambda: td3.update(batch), n),
         "predictor update (3 heads)": (predictor_update, n),
@@ -124,6 +147,24 @@ def main() -> None:
     total = med["TD3 update (critic + actor/2)"] + med["predictor update (3 heads)"]
     print(f"{'TD3 + predictor update':34s} {total:10.4f}   (budget 15 ms)")
     print(f"{'predict() x1':34s} {med['predictor.predict() x1 (numpy)']:10.4f}   (budget 0.1 ms)")
+
+    # roofline: FLOPs counted by torch, rates from this run's medians
+    ref_rate = 2 * 512 * 256 * 256 / (med["reference matmul 512x256x256"] * 1e-3)
+    big_rate = 2 * 1024**3 / (med["large matmul 1024^3"] * 1e-3)
+    flops = {"TD3 update (critic + actor/2)": count_flops(lambda: td3.update(batch), calls=2),
+             "predictor update (3 heads)": count_flops(predictor_update)}
+    print(f"\nroofline (FLOPs from torch.utils.flop_counter; reference matmul {ref_rate / 1e9:.1f} GFLOP/s, "
+          f"1024^3 matmul {big_rate / 1e9:.1f} GFLOP/s at {args.threads} thread(s))")
+    print(f"{'step':34s} {'MFLOP':>8s} {'GFLOP/s':>8s} {'of ref':>7s} {'floor ms':>9s} {'at 1024^3':>9s}")
+    tot_f = 0.0
+    for name, f in flops.items():
+        tot_f += f
+        rate = f / (med[name] * 1e-3)
+        print(f"{name:34s} {f / 1e6:8.1f} {rate / 1e9:8.1f} {rate / ref_rate:7.0%} {f / ref_rate * 1e3:9.2f} "
+              f"{f / big_rate * 1e3:9.2f}")
+    rate = tot_f / (total * 1e-3)
+    print(f"{'TD3 + predictor update':34s} {tot_f / 1e6:8.1f} {rate / 1e9:8.1f} {rate / ref_rate:7.0%} "
+          f"{tot_f / ref_rate * 1e3:9.2f} {tot_f / big_rate * 1e3:9.2f}   (target 6 ms)")
 
 
 if __name__ == "__main__":

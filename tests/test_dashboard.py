@@ -1,5 +1,5 @@
 """/dashboard in a real browser (headless Debian chromium via selenium) against a running cluster:
-a learner and an actor process on the tests' own redis-server, and the API (issue 15).
+a learner, an actor and the evaluator process on the tests' own redis-server, and the API (issue 15).
 
 The browser is optional on a developer's machine (the test is skipped without chromium and
 chromedriver); .ci/run installs both and sets CRAR_REQUIRE_BROWSER=1, so in CI it must run.
@@ -70,7 +70,9 @@ def test_dashboard_shows_the_cluster_and_activates_a_checkpoint(tmp_path, redis_
     try:
         c.start("learner", "services.learner", CRAR_CHECKPOINT_EVERY=20, CRAR_PUBLISH_EVERY=5, CRAR_TORCH_THREADS=1)
         c.start("actor0", "services.actor", CRAR_ACTOR_ID=0)
-        c.wait(lambda: c.status().get("updates", 0) >= 25 and c.actor(0), 180, "learner updates and a checkpoint")
+        c.start("evaluator", "services.evaluator", CRAR_EVAL_EVERY=2, CRAR_TORCH_THREADS=1)
+        c.wait(lambda: c.status().get("updates", 0) >= 25 and c.actor(0) and c.status().get("last_eval"), 240,
+               "learner updates, a checkpoint and a validation")
         with LiveServer(checkpoint=tmp_path / "ckpt", redis_url=redis_server.url, run_id=c.run_id,
                         config_file=str(c.cfg_file), api_token=TOKEN) as srv:
             browser.get(f"{srv.url}/dashboard")
@@ -90,12 +92,16 @@ def test_dashboard_shows_the_cluster_and_activates_a_checkpoint(tmp_path, redis_
                 L = st["learner"]
                 page = {k: browser.find_element(By.ID, k).text for k in
                         ("learner-updates", "learner-env-steps", "learner-sigma-stage", "learner-weights-version",
-                         "actors-alive")}
+                         "actors-alive", "eval-sr", "eval-cr", "eval-episode", "eval-weights", "eval-episodes")}
                 assert _num(page["learner-updates"]) == L["updates"]
                 assert _num(page["learner-env-steps"]) == L["env_steps"]
                 assert _num(page["learner-sigma-stage"]) == L["sigma_stage"]
                 assert _num(page["learner-weights-version"]) == L["weights_version"]
                 assert _num(page["actors-alive"]) == st["actors_alive"]
+                E = L["last_eval"]  # the evaluator's newest validation, as /status gives it
+                assert abs(_num(page["eval-sr"]) - E["SR"]) <= 0.005 and abs(_num(page["eval-cr"]) - E["CR"]) <= 0.005
+                assert _num(page["eval-episode"]) == E["episode"] and _num(page["eval-weights"]) == E["weights_version"]
+                assert _num(page["eval-episodes"]) == E["episodes"]
                 a0 = next(a for a in st["actors"] if str(a["actor_id"]) == "0")
                 row = browser.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="0"]').find_elements(By.TAG_NAME, "td")
                 assert _num(row[2].text) == a0["env_steps"] and _num(row[6].text) == a0["k_eta"]
