@@ -7,7 +7,8 @@ staying the data plane. Submit with
 Settings are the services' (CRAR_* environment variables, e.g. CRAR_REDIS_URL, CRAR_RUN_ID,
 CRAR_VARIANT), passed to the job with ``--runtime-env-json '{"env_vars": {...}}'`` or flags here.
 A Ray actor that dies is restarted by Ray (``max_restarts=-1``) and its loop is started again;
-it rejoins under a fresh actor id.
+it rejoins under a fresh actor id. The evaluator (``crar evaluator``: validation on the newest
+weights each ``eval_every`` fleet episodes) runs as one more Ray actor unless ``--no-evaluator``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ def _settings(kind: str, overrides: dict):
 
     if kind == "actor":
         from services.actor.main import ActorSettings as cls
+    elif kind == "evaluator":
+        from services.evaluator.main import EvaluatorSettings as cls
     else:
         from services.learner.main import LearnerSettings as cls
     return build_settings(cls, overrides)
@@ -37,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--actors", type=int, default=2)
     ap.add_argument("--duration", type=float, default=600.0, help="seconds of training, then stop")
     ap.add_argument("--learner-cpus", type=float, default=1.0)
+    ap.add_argument("--evaluator", action=argparse.BooleanOptionalAction, default=True,
+                    help="run the evaluator (validation in the cluster) as a Ray actor too")
+    ap.add_argument("--evaluator-cpus", type=float, default=1.0)
     ap.add_argument("--redis-url")
     ap.add_argument("--run-id")
     ap.add_argument("--variant")
@@ -52,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     learner_over = {**common, **({"checkpoint_dir": args.checkpoint_dir} if args.checkpoint_dir else {})}
     _settings("actor", common)  # validate here, before anything is scheduled
     _settings("learner", learner_over)
+    if args.evaluator:
+        _settings("evaluator", common)
     env_vars = {k: v for k, v in os.environ.items() if k.startswith("CRAR_")}
     try:  # run directly: hand the CRAR_* settings to the workers
         ray.init(address=args.address, runtime_env={"env_vars": env_vars}, log_to_driver=True)
@@ -80,11 +88,25 @@ def main(argv: list[str] | None = None) -> int:
             return {"actor_id": worker.actor_id, "env_steps": st.env_steps, "episodes": st.episodes,
                     "produced": st.produced, "sent": writer.sent}
 
+    @ray.remote(num_cpus=args.evaluator_cpus, max_restarts=-1, max_task_retries=-1)
+    class Evaluator:
+        def run(self, until: float) -> dict:
+            from threading import Event, Thread
+
+            from services.evaluator.main import build_evaluator
+
+            worker = build_evaluator(_settings("evaluator", common))
+            stop = Event()
+            Thread(target=lambda: (stop.wait(max(0.0, until - time.time())), stop.set()), daemon=True).start()
+            return {"evaluations": worker.run(stop), "last": worker.last}
+
     until = time.time() + args.duration
     learner = Learner.remote()
     learner_ref = learner.run.remote(args.duration + 5.0)
     actors = [Actor.remote() for _ in range(args.actors)]
     pending = {a.run.remote(until): a for a in actors}
+    evaluator = Evaluator.remote() if args.evaluator else None
+    evaluator_ref = evaluator.run.remote(until) if evaluator is not None else None
     results = []
     while pending:
         done, _ = ray.wait(list(pending), timeout=5.0)
@@ -96,9 +118,23 @@ def main(argv: list[str] | None = None) -> int:
                 log.warning("actor died (%s); restarting its loop", e.__class__.__name__)
                 if time.time() < until:
                     pending[actor.run.remote(until)] = actor
+    eval_summary = None
+    if evaluator_ref is not None:
+        # it stops between validation episodes after `until`; one never scheduled (no free CPU in
+        # the cluster) or stuck must not hold the job
+        try:
+            eval_summary = ray.get(evaluator_ref, timeout=max(0.0, until - time.time()) + 120.0)
+        except ray.exceptions.GetTimeoutError:
+            log.warning("the evaluator did not finish (no free CPU for it?); killed, training results stand")
+            ray.kill(evaluator)
+            eval_summary = {"error": "timeout"}
+        except ray.exceptions.RayError as e:  # validation is a report, not training: say so and go on
+            log.warning("the evaluator failed (%s); training results stand", e.__class__.__name__)
+            eval_summary = {"error": e.__class__.__name__}
     final = ray.get(learner_ref)
     summary = {"actors": results, "learner": {k: final.get(k) for k in ("updates", "received", "weights_version",
-                                                                         "sigma_stage", "checkpoint")}}
+                                                                         "sigma_stage", "checkpoint")},
+               "evaluator": eval_summary}
     print(json.dumps(summary), flush=True)
     ok = final.get("received", 0) > 0 and final.get("weights_version", 0) > 0
     return 0 if ok else 1

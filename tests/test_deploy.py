@@ -241,7 +241,7 @@ def ray_head():
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(16),
            "RAY_USAGE_STATS_ENABLED": "0"}
     subprocess.run([ray_bin, "start", "--head", "--port", str(port), "--dashboard-host", "127.0.0.1",
-                    "--dashboard-port", str(dash), "--num-cpus", "3", "--include-dashboard", "true",
+                    "--dashboard-port", str(dash), "--num-cpus", "4", "--include-dashboard", "true",
                     "--temp-dir", short_tmp], env=env, check=True, capture_output=True, timeout=180)
     yield ray_bin, f"http://127.0.0.1:{dash}", env
     subprocess.run([ray_bin, "stop", "--force"], env=env, capture_output=True, timeout=120)
@@ -249,9 +249,14 @@ def ray_head():
 
 
 def test_ray_job_submit_runs_actors_and_learner(ray_head, redis_server, tmp_path):
+    """The learner, 2 actors and the evaluator as Ray actors (the head has 4 logical CPUs: one each)."""
+    from tests.test_distributed import Cluster
+
     ray_bin, address, env = ray_head
+    cfg_file = Cluster(tmp_path, redis_server.url, run_id="ray").cfg_file  # the distributed tests' tiny config
     runtime = {"env_vars": {"CRAR_REDIS_URL": redis_server.url, "CRAR_RUN_ID": "ray",
-                            "CRAR_CHECKPOINT_DIR": str(tmp_path / "ckpt")}}
+                            "CRAR_CHECKPOINT_DIR": str(tmp_path / "ckpt"), "CRAR_RUN_DIR": str(tmp_path / "run"),
+                            "CRAR_CONFIG_FILE": str(cfg_file), "CRAR_EVAL_EVERY": "2", "CRAR_TORCH_THREADS": "1"}}
     out = subprocess.run([ray_bin, "job", "submit", "--address", address, "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime), "--", "python", "-m", "services.ray_job",
                           "--actors", "2", "--duration", "30"],
@@ -262,3 +267,8 @@ def test_ray_job_submit_runs_actors_and_learner(ray_head, redis_server, tmp_path
     assert int(client.hget("crar:ray:weights", "version")) >= 1
     summary = json.loads(next(x for x in out.stdout.splitlines() if x.startswith('{"actors"')))
     assert len(summary["actors"]) == 2 and summary["learner"]["received"] > 0
+    # the evaluator validated at least once, and the learner wrote it into the run's metrics.jsonl
+    assert summary["evaluator"]["evaluations"] >= 1, summary["evaluator"]
+    evals = [r["eval"] for r in map(json.loads, (tmp_path / "run" / "metrics.jsonl").read_text().splitlines())
+             if "eval" in r]
+    assert evals and evals[0]["episode"] >= 2 and abs(evals[0]["SR"] + evals[0]["CR"] + evals[0]["TR"] - 1) < 1e-9
