@@ -73,6 +73,9 @@ def test_sector_averaging_eq3():
     assert sec.shape == (30,)
     assert sec[0] == pytest.approx(2.5)
     assert sec[1] == pytest.approx(3.5)
+    # the same numbers as numpy's mean, bit for bit, on a batch of real-valued scans
+    scans = np.random.default_rng(0).uniform(0.12, 3.5, (7, 180)).astype(np.float32)
+    assert np.array_equal(lidar_sectors(scans, 6, 3.5), np.minimum(3.5, scans.reshape(7, 30, 6).mean(axis=-1)))
 
 
 def test_observation_layout():
@@ -192,6 +195,27 @@ def test_sudden_obstacle_moves_after_its_start():
     for _ in range(20):  # capped at its 2 m distance, then still
         env.step([0.0, 0.0])
     assert env.world.mover_pos[0] == pytest.approx([10.0, 12.0]) and env.world.mover_vel[0] == pytest.approx([0, 0])
+    env.close()
+
+
+def test_lidar_and_clearance_follow_a_sudden_obstacle_across_episodes():
+    # robot at (10, 9) facing north (beam 0 points north), the mover a 0.8 m box at (10, 10):
+    # its south face at y = 9.6, so beam 0 reads 0.6 m and the clearance is 0.6 - radius; moved 2 m
+    # north its face is at 11.6 (2.6 m). A new episode puts it back at (10, 10): the scan must
+    # see it there again (the simulator skips re-posing a mover that stands still)
+    mover = {"kind": "box", "name": "m", "center": [10.0, 10.0], "size": [0.8, 0.8], "moving": True,
+             "start_s": [0.5, 0.5], "direction": math.pi / 2, "distance": 2.0}
+    env = NavEnv(make_scene([mover]))
+    r = env.cfg.robot.radius
+    ep = spec((10.0, 9.0, math.pi / 2), (18.0, 18.0), n_movers=1, mover_start=0.5, mover_speed=2.0)
+    for _ in range(2):
+        _, info = env.reset(seed=0, options={"episode": ep})
+        assert info["scan"][0] == pytest.approx(0.6, abs=1e-4)
+        assert info["clearance"] == pytest.approx(0.6 - r) and info["nearest"] == "m"
+        for _ in range(20):  # t = 2.0 s: moved from t = 0.5 at 2 m/s, capped at 2 m
+            *_, info = env.step([0.0, 0.0])
+        assert info["scan"][0] == pytest.approx(2.6, abs=1e-4)
+        assert info["clearance"] == pytest.approx(2.6 - r)
     env.close()
 
 

@@ -81,7 +81,9 @@ def lidar_sectors(scan: np.ndarray, n_alpha: int, l_max: float) -> np.ndarray:
     """eq. (3): mean of each run of n_alpha consecutive beams, capped at l_max.
     scan float[..., N_l] -> float[..., N_l / n_alpha]."""
     s = np.asarray(scan)
-    return np.minimum(l_max, s.reshape(*s.shape[:-1], -1, n_alpha).mean(axis=-1))
+    # the sum then the division is what ndarray.mean does (bit for bit), without its wrapper's cost
+    sums = np.add.reduce(s.reshape(*s.shape[:-1], -1, n_alpha), axis=-1)
+    return np.minimum(l_max, sums / n_alpha)
 
 
 def build_observations(scans: np.ndarray, rho: np.ndarray, phi: np.ndarray, v: np.ndarray,

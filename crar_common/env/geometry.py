@@ -19,8 +19,13 @@ def box_distances(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """
     if len(boxes) == 0:
         return np.empty(0)
+    return box_distances_cs(p, boxes, np.cos(boxes[:, 4]), np.sin(boxes[:, 4]))
+
+
+def box_distances_cs(p: np.ndarray, boxes: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``box_distances`` with each box's cos(yaw), sin(yaw) given (the simulator's boxes never
+    turn, so it computes them once)."""
     d = p[None, :] - boxes[:, :2]
-    c, s = np.cos(boxes[:, 4]), np.sin(boxes[:, 4])
     # into each box's frame (rotate by -yaw)
     lx = np.abs(c * d[:, 0] + s * d[:, 1]) - boxes[:, 2]
     ly = np.abs(-s * d[:, 0] + c * d[:, 1]) - boxes[:, 3]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 
 import numpy as np
 
@@ -23,6 +24,7 @@ p = import_pybullet()
 
 
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_HIT_FRACTION = operator.itemgetter(2)  # rayTestBatch's hit fraction (1.0: nothing within the ray)
 
 
 class _Route:
@@ -137,10 +139,19 @@ class World:
         mover_name = {id(o): o.name or f"mover{k}" for k, o in enumerate(self.movers)}
         self._dyn_box_names = [mover_name[id(o)] for o in box_movers]
         self._dyn_circle_names = [mover_name[id(o)] for o in cyl_movers] + [f"pedestrian{i}" for i in range(len(self.peds))]
-        self._all_boxes_static = self._static_boxes
-        self._all_names = (self._static_box_names + self._static_circle_names + self._dyn_box_names
+        # clearance's footprints in two arrays, static then dynamic; the dynamic rows are views
+        # (``update`` writes the poses through them) and no box ever turns, so cos / sin of each
+        # yaw are computed here once
+        ns, nc = len(self._static_boxes), len(self._static_circles)
+        self._boxes = np.concatenate([self._static_boxes, self._dyn_boxes])
+        self._circles = np.concatenate([self._static_circles, self._dyn_circles])
+        self._dyn_boxes, self._dyn_circles = self._boxes[ns:], self._circles[nc:]
+        self._box_cos, self._box_sin = np.cos(self._boxes[:, 4]), np.sin(self._boxes[:, 4])
+        self._all_names = (self._static_box_names + self._dyn_box_names + self._static_circle_names
                            + self._dyn_circle_names)
+        self._n_boxes = len(self._boxes)
         self._ped_routes = [_Route(r) for r in self._ped_routes]
+        self._mover_set: list[tuple[float, float] | None] = [None] * len(self.movers)  # pose last sent to pybullet
 
     # ------------------------------------------------------------------ dynamics
     def reset(self, spec: EpisodeSpec) -> None:
@@ -171,7 +182,9 @@ class World:
             x, y = o.center[0] + ux * d, o.center[1] + uy * d
             self.mover_pos[k, 0], self.mover_pos[k, 1] = x, y
             self.mover_vel[k, 0], self.mover_vel[k, 1] = vx, vy
-            reset_pose(self._mover_ids[k], (x, y, o.height / 2), self._mover_quat[k], physicsClientId=cid)
+            if self._mover_set[k] != (x, y):  # waiting or arrived: the body is already there
+                reset_pose(self._mover_ids[k], (x, y, o.height / 2), self._mover_quat[k], physicsClientId=cid)
+                self._mover_set[k] = (x, y)
         # dynamic footprints for clearance, updated in place
         self._dyn_boxes[:, :2] = self.mover_pos[~self._mover_is_cyl]
         nc = int(self._mover_is_cyl.sum())
@@ -188,7 +201,7 @@ class World:
         frm = np.column_stack([np.full(len(a), x), np.full(len(a), y), np.full(len(a), h)])
         to = np.column_stack([x + range_max * np.cos(a), y + range_max * np.sin(a), np.full(len(a), h)])
         hits = p.rayTestBatch(frm, to, numThreads=1, physicsClientId=self.client)
-        frac = np.fromiter((hh[2] for hh in hits), dtype=np.float64, count=len(a))
+        frac = np.fromiter(map(_HIT_FRACTION, hits), dtype=np.float64, count=len(a))
         return np.where(frac < 1.0, frac * range_max, np.inf)
 
     def scan(self, x: float, y: float, yaw: float, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -202,7 +215,7 @@ class World:
         self._ray_to[:, 0] = x + r.l_max * dx
         self._ray_to[:, 1] = y + r.l_max * dy
         hits = p.rayTestBatch(self._ray_from, self._ray_to, numThreads=1, physicsClientId=self.client)
-        frac = np.fromiter((h[2] for h in hits), dtype=np.float64, count=r.n_beams)
+        frac = np.fromiter(map(_HIT_FRACTION, hits), dtype=np.float64, count=r.n_beams)
         ranges = frac * r.l_max
         if r.lidar_noise_std > 0 and rng is not None:
             ranges += rng.normal(0.0, r.lidar_noise_std, size=ranges.shape) * (frac < 1.0)
@@ -216,13 +229,11 @@ class World:
 
     def clearance(self, x: float, y: float) -> tuple[float, str]:
         """Distance from the robot's body (a disc) to the nearest entity, and that entity's name."""
-        pt = np.array([x, y])
-        d = np.concatenate([
-            geometry.box_distances(pt, self._all_boxes_static), geometry.circle_distances(pt, self._static_circles),
-            geometry.box_distances(pt, self._dyn_boxes), geometry.circle_distances(pt, self._dyn_circles),
-        ])
-        if len(d) == 0:
+        if len(self._all_names) == 0:
             return math.inf, ""
+        pt = np.array([x, y])
+        d = np.concatenate([geometry.box_distances_cs(pt, self._boxes, self._box_cos, self._box_sin),
+                            geometry.circle_distances(pt, self._circles)])
         i = int(np.argmin(d))
         return float(d[i]) - self.robot.radius, self._all_names[i]
 
