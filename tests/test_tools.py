@@ -43,6 +43,7 @@ def test_a_pedestrian_walking_into_a_standing_robot():
     assert r["pedestrian"] == 0 and r["steps"] == 25 and r["kind"] == "walked into"
     assert r["gap_m"] == pytest.approx(1.5) and r["closed_by_pedestrian_m"] == pytest.approx(1.0)
     assert r["closed_by_robot_m"] == pytest.approx(0.0) and r["robot_speed_at_contact"] == 0.0
+    assert r["pedestrian_speed"] == 1.0
 
 
 def test_a_robot_driving_into_a_standing_pedestrian():

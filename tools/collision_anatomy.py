@@ -9,7 +9,8 @@ over the last ``--window`` seconds before contact:
 
 - how much the robot closed the gap: |r(t0) - p(t0)| - |r(t1) - p(t0)| (the pedestrian held still),
 - how much the pedestrian closed it: |r(t0) - p(t0)| - |r(t0) - p(t1)| (the robot held still),
-- the robot's mean speed over the window and at contact.
+- the robot's mean speed over the window and at contact, and the pedestrian's walking speed
+  (this episode's, from the scene's speed range).
 
 A collision is **walked into** when the pedestrian closed more of the gap than the robot did (the
 scenes' pedestrians walk their routes and never yield, Sec. V-A), **driven into** otherwise. The
@@ -58,7 +59,8 @@ def anatomy(policy, env: NavEnv, resets: list[dict], window_s: float) -> list[di
         gap0 = math.dist(r0, p0)
         by_robot = gap0 - math.dist(r1, p0)
         by_ped = gap0 - math.dist(r0, p1)
-        out.append({"episode": i, "pedestrian": j, "steps": len(robot) - 1, "gap_m": gap0,
+        out.append({"episode": i, "pedestrian": j, "pedestrian_speed": float(env.episode.ped_speeds[j]),
+                    "steps": len(robot) - 1, "gap_m": gap0,
                     "closed_by_robot_m": by_robot, "closed_by_pedestrian_m": by_ped,
                     "robot_speed_mean": sum(speed[t0 + 1:]) / max(1, len(speed) - 1 - t0),
                     "robot_speed_at_contact": speed[-1],
@@ -84,12 +86,16 @@ def main() -> None:
     for r in rows:
         print(f"episode {r['episode']:3d} pedestrian{r['pedestrian']}: gap {r['gap_m']:.2f} m {a.window:g} s before, "
               f"closed by robot {r['closed_by_robot_m']:+.2f} m, by pedestrian {r['closed_by_pedestrian_m']:+.2f} m, "
-              f"robot speed {r['robot_speed_mean']:.2f} m/s (at contact {r['robot_speed_at_contact']:.2f}): {r['kind']}")
+              f"robot speed {r['robot_speed_mean']:.2f} m/s (at contact {r['robot_speed_at_contact']:.2f}), "
+              f"pedestrian speed {r['pedestrian_speed']:.2f} m/s: {r['kind']}")
     walked = sum(r["kind"] == "walked into" for r in rows)
     slow = sum(r["robot_speed_at_contact"] < 0.1 for r in rows)
+    v_max = env.cfg.robot.v_max
+    faster = sum(r["pedestrian_speed"] > v_max for r in rows)
     print(f"{a.policy} on {a.scene}, {a.episodes} episodes (seed {a.seed}): {len(rows)} pedestrian collisions, "
           f"{walked} walked into by the pedestrian, {len(rows) - walked} driven into by the robot; "
-          f"{slow} with the robot under 0.1 m/s at contact")
+          f"{slow} with the robot under 0.1 m/s at contact; {faster} with a pedestrian faster than the robot's "
+          f"top speed ({v_max:g} m/s)")
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps({"policy": a.policy, "scene": a.scene, "episodes": a.episodes, "seed": a.seed,
