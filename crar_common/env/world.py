@@ -149,7 +149,6 @@ class World:
         self._box_cos, self._box_sin = np.cos(self._boxes[:, 4]), np.sin(self._boxes[:, 4])
         self._all_names = (self._static_box_names + self._dyn_box_names + self._static_circle_names
                            + self._dyn_circle_names)
-        self._n_boxes = len(self._boxes)
         self._ped_routes = [_Route(r) for r in self._ped_routes]
         self._mover_set: list[tuple[float, float] | None] = [None] * len(self.movers)  # pose last sent to pybullet
 
