@@ -338,3 +338,26 @@ def test_a_report_without_eval_covers_the_evaluated_runs(tmp_path):
                 result_path(tmp_path, label, sc).write_text("{}")
     got, left = evaluated_profile(prof, tmp_path)
     assert got.seeds == {"crar": (0,), "td3": (0,)} and left == ["crar-s1"]
+
+
+def test_training_wall_time_counts_every_session_of_a_resumed_run(tmp_path):
+    """The budget table's and the model card's training time: a run resumed at episode 2 whose
+    episode records carry wall_s 10, 20 (first session) and 35 (second) took 35 s, though its
+    done.json (the finishing session) says 15; a run in one piece without wall_s in its records
+    takes its done.json's 40; a resumed one without either has none."""
+    from crar_common.reproduce.report import training_wall_s
+    from crar_common.reproduce.train import run_dir
+
+    def make(name, records, done):
+        d = run_dir(tmp_path, name, 0)
+        d.mkdir(parents=True)
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+        (d / "done.json").write_text(json.dumps(done))
+
+    make("a", [{"episode": 1, "wall_s": 10.0}, {"episode": 2, "wall_s": 20.0}, {"eval": {"episode": 2}},
+               {"episode": 3, "wall_s": 35.0}], {"wall_s": 15.0, "resumed_from_episode": 2})
+    make("b", [{"episode": 1}, {"episode": 2}], {"wall_s": 40.0, "resumed_from_episode": None})
+    make("c", [{"episode": 3}], {"wall_s": 5.0, "resumed_from_episode": 2})
+    assert training_wall_s(tmp_path, "a", 0) == 35.0
+    assert training_wall_s(tmp_path, "b", 0) == 40.0
+    assert training_wall_s(tmp_path, "c", 0) is None

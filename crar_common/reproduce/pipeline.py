@@ -57,23 +57,19 @@ def model_card(profile: Profile, out: Path, method: str, seed: int, source: Path
     rows (the tables' checkpoint on every evaluated scene) and the commit that wrote it."""
     from crar_common.metrics import TABLE_COLUMNS
     from crar_common.reproduce.evaluate import result_path
-    from crar_common.reproduce.report import _git_commit
+    from crar_common.reproduce.report import _git_commit, training_wall_s
     from crar_common.reproduce.train import run_dir, validation_score, validations
 
     done = json.loads((run_dir(out, method, seed) / "done.json").read_text())
     vals = validations(out, method, seed)
     best_sr, mean_sr = validation_score(out, method, seed)
-    wall = [json.loads(line).get("wall_s") for line in (run_dir(out, method, seed) / "metrics.jsonl").open()
-            if line.startswith('{"episode"')]
     test = {}
     for sc in profile.scenes_for(method):
         f = result_path(out, f"{method}-s{seed}", sc)
         if f.exists():
             agg = json.loads(f.read_text())["aggregate"]
             test[sc] = {c: agg[c] for c in TABLE_COLUMNS}
-    wall_s = next((w for w in reversed(wall) if w is not None), None)
-    if wall_s is None and not done.get("resumed_from_episode"):
-        wall_s = done.get("wall_s")  # a run in one piece: its done.json's time is the whole run's
+    wall_s = training_wall_s(out, method, seed)
     return {"method": method, "seed": seed, "profile": profile.name, "checkpoint": profile.checkpoint,
             "source": str(source), "episodes": done["episodes"], "env_steps": done["env_steps"],
             "updates": done["updates"], "training_wall_s": wall_s,

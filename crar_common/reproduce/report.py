@@ -252,11 +252,26 @@ def progress_md(out: Path, profile: Profile) -> str:
             "Tables list the number of seeds per method.")
 
 
+def training_wall_s(out: Path, method: str, seed: int) -> float | None:
+    """A finished run's training wall time over all its sessions: the last episode record's
+    ``wall_s`` (carried across resumes), else, for a run trained in one piece, its done.json's."""
+    d = run_dir(out, method, seed)
+    wall = [json.loads(line).get("wall_s") for line in (d / "metrics.jsonl").open()
+            if line.startswith('{"episode"')]
+    wall_s = next((w for w in reversed(wall) if w is not None), None)
+    if wall_s is None:
+        done = json.loads((d / "done.json").read_text())
+        if not done.get("resumed_from_episode"):
+            wall_s = done.get("wall_s")
+    return wall_s
+
+
 def budget_md(out: Path, profile: Profile) -> str:
     cfg = run_config(profile, *profile.jobs()[0])
     t, td3 = cfg.train, cfg.td3
     done = [json.loads((run_dir(out, m, s) / "done.json").read_text()) for m, s in profile.jobs()]
-    wall = sum(d["wall_s"] for d in done)
+    totals = {(m, s): training_wall_s(out, m, s) for m, s in profile.jobs()}
+    wall = sum(w if w is not None else d["wall_s"] for d, w in zip(done, totals.values(), strict=True))
     steps = sum(d["env_steps"] for d in done)
     lines = [
         f"- episodes per run **{t.episodes}** (paper: 1,000), update-to-data ratio **{t.utd}**, TD3 batch "
@@ -269,15 +284,20 @@ def budget_md(out: Path, profile: Profile) -> str:
          f"{t.eval_seed}+ (never the test seeds) picks each run's `best` checkpoint. " if t.eval_every else "- ")
         + f"The tables evaluate the **{profile.checkpoint}** checkpoint of each run, on {profile.eval_episodes} "
           f"episodes per scene with test seed {profile.eval_seed}.",
-        f"- Measured: {len(done)} runs, {steps:,} env steps, {wall / 3600:.2f} h of run time in all "
-        f"(about {wall / 3600 / profile.workers:.2f} h of wall time at {profile.workers} side by side).",
+        f"- Measured: {len(done)} runs, {steps:,} env steps, {wall / 3600:.2f} h of training time in all, "
+        f"every session of a resumed run counted (about {wall / 3600 / profile.workers:.2f} h of wall time at "
+        f"{profile.workers} side by side). The last segment's columns cover the session that finished a "
+        "resumed run only.",
         "",
-        "| run | episodes | env steps | learner updates | wall s | env steps/s | resumed from episode |",
-        "|---|---|---|---|---|---|---|",
+        "| run | episodes | env steps | learner updates | training wall s (all sessions) | last segment: wall s "
+        "| last segment: env steps/s | resumed from episode |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for d in done:  # a resumed run's wall time and rate cover its last segment only
+    for d in done:
+        w = totals[(d["method"], d["seed"])]
         lines.append(f"| {d['method']}-s{d['seed']} | {d['episodes']} | {d['env_steps']:,} | {d['updates']:,} | "
-                     f"{d['wall_s']:.0f} | {d['steps_per_s']:.0f} | {d['resumed_from_episode'] or '-'} |")
+                     f"{'-' if w is None else format(w, '.0f')} | {d['wall_s']:.0f} | {d['steps_per_s']:.0f} | "
+                     f"{d['resumed_from_episode'] or '-'} |")
     return "\n".join(lines)
 
 
