@@ -53,6 +53,20 @@ def _num(text: str) -> float:
     return float(text.replace(",", ""))
 
 
+def _fresh(fn, tries: int = 10):
+    """fn() again while the page re-renders under it: the tables are rebuilt on every 2 s refresh,
+    so an element found just before one is stale just after."""
+    from selenium.common.exceptions import StaleElementReferenceException
+
+    for k in range(tries):
+        try:
+            return fn()
+        except StaleElementReferenceException:
+            if k == tries - 1:
+                raise
+            time.sleep(0.1)
+
+
 def _wait(cond, timeout: float, what: str):
     deadline = time.time() + timeout
     while time.time() < deadline:
@@ -103,9 +117,10 @@ def test_dashboard_shows_the_cluster_and_activates_a_checkpoint(tmp_path, redis_
                 assert _num(page["eval-episode"]) == E["episode"] and _num(page["eval-weights"]) == E["weights_version"]
                 assert _num(page["eval-episodes"]) == E["episodes"]
                 a0 = next(a for a in st["actors"] if str(a["actor_id"]) == "0")
-                row = browser.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="0"]').find_elements(By.TAG_NAME, "td")
-                assert _num(row[2].text) == a0["env_steps"] and _num(row[6].text) == a0["k_eta"]
-                assert row[7].text == ("on" if a0["correction_on"] else "off")
+                row = _fresh(lambda: [td.text for td in browser.find_element(
+                    By.CSS_SELECTOR, '#actors tr[data-actor="0"]').find_elements(By.TAG_NAME, "td")])
+                assert _num(row[2]) == a0["env_steps"] and _num(row[6]) == a0["k_eta"]
+                assert row[7] == ("on" if a0["correction_on"] else "off")
             finally:
                 for p in c.procs.values():
                     p.send_signal(signal.SIGCONT)
@@ -115,7 +130,7 @@ def test_dashboard_shows_the_cluster_and_activates_a_checkpoint(tmp_path, redis_
             ckpts = httpx.get(f"{srv.url}/checkpoints", timeout=5).json()["checkpoints"]
             target = next(x["id"] for x in ckpts if x["id"].startswith("ckpt-"))
             browser.find_element(By.ID, "token").send_keys(TOKEN)
-            browser.find_element(By.CSS_SELECTOR, f'button[data-ckpt="{target}"]').click()
+            _fresh(lambda: browser.find_element(By.CSS_SELECTOR, f'button[data-ckpt="{target}"]').click())
             result = lambda: browser.find_element(By.ID, "activate-result").text  # noqa: E731
             _wait(lambda: result(), 30, "the activation's answer")
             assert result().startswith("serving"), result()

@@ -184,7 +184,9 @@ def test_killed_learner_resumes_from_its_checkpoint(cluster):
     assert (run / "config.json").exists() and any((run / "tb").iterdir())
     import re
 
-    assert all(re.fullmatch(r"ckpt-\d{6}", p.name) for p in ckpt_dir.iterdir() if p.is_dir())
+    # (a checkpoint being written is ckpt-<n>.tmp, the one it replaces ckpt-<n>.old: the learner runs on)
+    assert all(re.fullmatch(r"ckpt-\d{6}", p.name) for p in ckpt_dir.iterdir()
+               if p.is_dir() and not p.name.endswith((".tmp", ".old")))
     assert meta["episode"] is not None and f"ckpt-{meta['episode']:06d}" in {p.name for p in ckpt_dir.iterdir()}
 
 
