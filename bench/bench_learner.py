@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from crar_common.agents import (
     InferencePolicy,
@@ -29,11 +30,6 @@ from crar_common.agents import (
     TD3Learner,
 )
 from crar_common.replay import ReplayBuffer
-
-try:
-    from torch.utils.flop_counter import FlopCounterMode
-except ImportError:  # older torch
-    FlopCounterMode = None
 
 
 def _timed(fn: Callable[[], object], iters: int) -> list[float]:
@@ -78,8 +74,6 @@ def _fill(buffer: ReplayBuffer, n: int, rng: np.random.Generator) -> None:
 
 def count_flops(fn: Callable[[], object], calls: int = 1) -> float:
     """FLOPs of one call of fn (mean over ``calls``: the TD3 actor steps every 2nd update)."""
-    if FlopCounterMode is None:
-        return float("nan")
     with FlopCounterMode(display=False) as counter:
         for _ in range(calls):
             fn()
