@@ -237,6 +237,8 @@ def reproduce_cmd(
                                            "continue, and stop")] = False,
     done_only: Annotated[bool, typer.Option("--done-only", help="evaluate, report, export and archive only the "
                                             "finished runs (a reproduction still under way); no training")] = False,
+    workers: Annotated[int | None, typer.Option(min=1, help="training / evaluation processes side by side "
+                                                "(default: the profile's, 2); the runs' configs do not change")] = None,
 ) -> None:
     """Train every method, evaluate on test env 1/2 and the density sweep, write Tables II-V and Figs. 4, 6-8."""
     import logging
@@ -253,6 +255,10 @@ def reproduce_cmd(
         raise typer.BadParameter(f"unknown stage {bad[0]!r}; choose from {', '.join(STAGES)}", param_hint="--stage")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     prof = PROFILES[name]
+    if workers is not None:
+        from dataclasses import replace
+
+        prof = replace(prof, workers=workers)
     out = out or Path("runs/repro") / name
     report = report or (Path("docs/results.md") if name == "full" else out / "results.md")
     if snapshot:

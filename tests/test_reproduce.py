@@ -127,6 +127,20 @@ def test_cli_rejects_unknown_profile_and_stage(tmp_path):
     assert set(PROFILES) == {"paper", "full", "quick", "tiny"} and Path(tmp_path).exists()
 
 
+def test_cli_workers_sets_the_processes_side_by_side_only(tmp_path, monkeypatch):
+    """--workers changes how many runs train side by side, not the runs (their config hashes)."""
+    import crar_common.reproduce.pipeline as pipeline
+
+    seen = []
+    monkeypatch.setattr(pipeline, "reproduce", lambda prof, *a, **k: seen.append(prof))
+    r = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--workers", "1", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert seen[0].workers == 1 and TINY.workers == 2
+    assert run_config(seen[0], "crar", 0).hash == run_config(TINY, "crar", 0).hash
+    r = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--workers", "0", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and len(seen) == 1
+
+
 def test_killing_reproduce_stops_its_runs_with_a_checkpoint(tmp_path):
     """kill -9 of the reproduce process: its training workers notice, stop after the current step
     and write a checkpoint, so the next `crar reproduce` continues from there."""

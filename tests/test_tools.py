@@ -58,3 +58,32 @@ def test_a_robot_driving_into_a_standing_pedestrian():
     assert r["kind"] == "driven into" and r["closed_by_robot_m"] == pytest.approx(1.0)
     assert r["closed_by_pedestrian_m"] == pytest.approx(0.0)
     assert r["robot_speed_mean"] == pytest.approx(1.0) and r["robot_speed_at_contact"] == pytest.approx(1.0)
+
+
+def test_scene_variant_changes_only_the_speed_range(tmp_path):
+    """tools/scene_variant.py: the side study's training hall is the shipped one with other speeds."""
+    import json
+    from importlib import resources
+
+    import numpy as np
+    from scene_variant import main
+
+    from crar_common.env.scene import load_scene, sample_episode
+
+    out = tmp_path / "fast.json"
+    assert main(["--scene", "train", "--speed-range", "0", "2.8284", "--name", "fast", "--out", str(out)]) == 0
+    shipped = json.loads(resources.files("crar_common.scenes").joinpath("train.json").read_text())
+    made = json.loads(out.read_text())
+    assert {k for k in shipped if shipped[k] != made[k]} == {"name", "speed_range"}
+    sc = load_scene(out)
+    assert sc.speed_range == (0.0, 2.8284) and sc.name == "fast"
+    # the drawn walking speeds come from the new range: 9 pedestrians x 50 episodes, some above the
+    # shipped hall's 1.5 m/s top (P(one draw > 1.5) = 1.33 / 2.83, so all 450 under it is ~1e-120)
+    rng = np.random.default_rng(0)
+    speeds = [v for _ in range(50) for v in sample_episode(sc, rng).ped_speeds]
+    assert all(0.0 <= v <= 2.8284 for v in speeds) and max(speeds) > 1.5
+    for bad in (["--speed-range", "2", "1"], ["--speed-range", "-1", "1"]):
+        with pytest.raises(SystemExit):
+            main(["--scene", "train", *bad, "--name", "x", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit):
+        main(["--scene", "nowhere", "--speed-range", "0", "1", "--name", "x", "--out", str(tmp_path / "x.json")])
