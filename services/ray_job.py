@@ -9,6 +9,9 @@ CRAR_VARIANT), passed to the job with ``--runtime-env-json '{"env_vars": {...}}'
 A Ray actor that dies is restarted by Ray (``max_restarts=-1``) and its loop is started again;
 it rejoins under a fresh actor id. The evaluator (``crar evaluator``: validation on the newest
 weights each ``eval_every`` fleet episodes) runs as one more Ray actor unless ``--no-evaluator``.
+A job that asks for more CPUs than the cluster has says so at the start; whatever never gets one
+(an actor, the evaluator, the learner) is killed ``--grace`` seconds after the end, and the job
+reports what the others did (``unscheduled_actors`` in its summary line).
 """
 
 from __future__ import annotations
@@ -43,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--evaluator", action=argparse.BooleanOptionalAction, default=True,
                     help="run the evaluator (validation in the cluster) as a Ray actor too")
     ap.add_argument("--evaluator-cpus", type=float, default=1.0)
+    ap.add_argument("--grace", type=float, default=120.0,
+                    help="seconds after --duration to wait for a Ray actor still not done (one the cluster never "
+                         "had a free CPU for) before it is killed and the job ends without it")
     ap.add_argument("--redis-url")
     ap.add_argument("--run-id")
     ap.add_argument("--variant")
@@ -100,6 +106,13 @@ def main(argv: list[str] | None = None) -> int:
             Thread(target=lambda: (stop.wait(max(0.0, until - time.time())), stop.set()), daemon=True).start()
             return {"evaluations": worker.run(stop), "last": worker.last}
 
+    need = args.learner_cpus + args.actors + (args.evaluator_cpus if args.evaluator else 0.0)
+    have = ray.cluster_resources().get("CPU", 0.0)
+    if need > have:
+        log.warning("the job asks for %g CPUs (learner %g, %d actors x 1, evaluator %g) and the cluster has %g now: "
+                    "what gets no CPU waits for one (an autoscaler may add nodes) and is killed %g s after the end",
+                    need, args.learner_cpus, args.actors, args.evaluator_cpus if args.evaluator else 0.0, have,
+                    args.grace)
     until = time.time() + args.duration
     learner = Learner.remote()
     learner_ref = learner.run.remote(args.duration + 5.0)
@@ -107,8 +120,15 @@ def main(argv: list[str] | None = None) -> int:
     pending = {a.run.remote(until): a for a in actors}
     evaluator = Evaluator.remote() if args.evaluator else None
     evaluator_ref = evaluator.run.remote(until) if evaluator is not None else None
-    results = []
+    results, unscheduled = [], 0
     while pending:
+        if time.time() > until + args.grace:  # never got a CPU (or hangs): the job ends without it
+            unscheduled = len(pending)
+            log.warning("%d actor(s) not done %g s after the end (no free CPU for them?); killed, the others' "
+                        "results stand", unscheduled, args.grace)
+            for actor in pending.values():
+                ray.kill(actor)
+            break
         done, _ = ray.wait(list(pending), timeout=5.0)
         for ref in done:
             actor = pending.pop(ref)
@@ -123,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         # it stops between validation episodes after `until`; one never scheduled (no free CPU in
         # the cluster) or stuck must not hold the job
         try:
-            eval_summary = ray.get(evaluator_ref, timeout=max(0.0, until - time.time()) + 120.0)
+            eval_summary = ray.get(evaluator_ref, timeout=max(0.0, until - time.time()) + args.grace)
         except ray.exceptions.GetTimeoutError:
             log.warning("the evaluator did not finish (no free CPU for it?); killed, training results stand")
             ray.kill(evaluator)
@@ -131,9 +151,15 @@ def main(argv: list[str] | None = None) -> int:
         except ray.exceptions.RayError as e:  # validation is a report, not training: say so and go on
             log.warning("the evaluator failed (%s); training results stand", e.__class__.__name__)
             eval_summary = {"error": e.__class__.__name__}
-    final = ray.get(learner_ref)
-    summary = {"actors": results, "learner": {k: final.get(k) for k in ("updates", "received", "weights_version",
-                                                                         "sigma_stage", "checkpoint")},
+    try:  # it trains --duration + 5 s from its own start; 60 s more for that start and its last checkpoint
+        final = ray.get(learner_ref, timeout=max(0.0, until - time.time()) + 65.0 + args.grace)
+    except ray.exceptions.GetTimeoutError:
+        log.error("the learner did not finish %g s after its end (no free CPU for it?); killed", 65.0 + args.grace)
+        ray.kill(learner)
+        final = {"error": "timeout"}
+    summary = {"actors": results, "unscheduled_actors": unscheduled,
+               "learner": {k: final.get(k) for k in ("updates", "received", "weights_version", "sigma_stage",
+                                                     "checkpoint", "error") if k in final},
                "evaluator": eval_summary}
     print(json.dumps(summary), flush=True)
     ok = final.get("received", 0) > 0 and final.get("weights_version", 0) > 0

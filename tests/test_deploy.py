@@ -272,3 +272,15 @@ def test_ray_job_submit_runs_actors_and_learner(ray_head, redis_server, tmp_path
     evals = [r["eval"] for r in map(json.loads, (tmp_path / "run" / "metrics.jsonl").read_text().splitlines())
              if "eval" in r]
     assert evals and evals[0]["episode"] >= 2 and abs(evals[0]["SR"] + evals[0]["CR"] + evals[0]["TR"] - 1) < 1e-9
+    # a job asking for more CPUs than the head has (learner 1 + 4 actors = 5 of 4) says so, and the
+    # actor that never gets a CPU is killed --grace s after the end instead of holding the job forever
+    out = subprocess.run([ray_bin, "job", "submit", "--address", address, "--working-dir", str(ROOT),
+                          "--runtime-env-json", json.dumps(runtime), "--", "python", "-m", "services.ray_job",
+                          "--actors", "4", "--no-evaluator", "--duration", "10", "--grace", "5"],
+                         env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    text = out.stdout + out.stderr
+    assert out.returncode == 0 and "succeeded" in text, text[-3000:]
+    assert "asks for 5 CPUs" in text and "1 actor(s) not done 5 s after the end" in text, text[-3000:]
+    summary = json.loads(next(x for x in out.stdout.splitlines() if x.startswith('{"actors"')))
+    assert len(summary["actors"]) == 3 and summary["unscheduled_actors"] == 1 and summary["evaluator"] is None
+    assert summary["learner"]["received"] > 0
