@@ -87,3 +87,40 @@ def test_scene_variant_changes_only_the_speed_range(tmp_path):
             main(["--scene", "train", *bad, "--name", "x", "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit):
         main(["--scene", "nowhere", "--speed-range", "0", "1", "--name", "x", "--out", str(tmp_path / "x.json")])
+
+
+def test_q_bias_discounted_returns_by_hand():
+    from q_bias import discounted_returns
+
+    # gamma 0.5: G2 = 3, G1 = 2 + 0.5 * 3 = 3.5, G0 = 1 + 0.5 * 3.5 = 2.75
+    assert discounted_returns([1.0, 2.0, 3.0], 0.5) == [2.75, 3.5, 3.0]
+    assert discounted_returns([], 0.99) == []
+
+
+def test_q_bias_replays_the_evaluation_episodes(tmp_path):
+    """tools/q_bias.py on a real (tiny) DDPG run: the episodes are crar eval's, Q - G is reported,
+    and a weights-only copy (no critics) is refused with what to use instead."""
+    import shutil
+
+    from q_bias import main, q_bias
+
+    from crar_common.evaluation import evaluate
+    from crar_common.training.checkpoint import CheckpointPolicy
+    from crar_common.training.local import LocalTrainer
+    from tests.test_training import tiny_config
+
+    run = tmp_path / "run"
+    t = LocalTrainer(tiny_config("ddpg", episodes=2, checkpoint_every=2), run, progress=False, tensorboard=False)
+    t.run(2)
+    t.close()
+    ck = run / "checkpoints" / "ckpt-000002"
+    r = q_bias(ck, "test1", 2, 0)
+    pol = CheckpointPolicy(ck)
+    ev = evaluate(pol, "test1", 2, 0, config=pol.env_config, progress=False)
+    assert [e["steps"] for e in r["per_episode"]] == [e.steps for e in ev["episodes"]]
+    assert r["algo"] == "ddpg" and r["steps"] == sum(e.steps for e in ev["episodes"])
+    assert abs(r["mean_bias_t0"] - (r["mean_q0"] - r["mean_g0"])) < 1e-9
+    weights_only = tmp_path / "weights-only"
+    shutil.copytree(ck, weights_only, ignore=shutil.ignore_patterns("trainer.pt", "replay.npz"))
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(weights_only), "--episodes", "1"])
