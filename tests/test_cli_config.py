@@ -232,3 +232,18 @@ def test_crar_video_writes_an_animated_gif(tmp_path):
     assert n == 4 and im.format == "GIF" and im.n_frames == 4
     r = _crar("video", "--scene", "nowhere")
     assert r.returncode == 2 and "unknown scene 'nowhere'" in r.stderr
+
+
+def test_the_cli_and_its_healthcheck_start_without_torch(tmp_path):
+    """`crar alive` is the containers' healthcheck (10 s timeout in docker-compose.yml): the CLI
+    module and the configs must not import torch (2-5 s here, more on a loaded machine)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, services.cli, crar_common.run_config, crar_common.agents; "
+            "sys.exit(1 if 'torch' in sys.modules else 0)")
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+    beat = tmp_path / "alive"
+    assert _crar("alive", str(beat)).returncode == 1  # no heartbeat yet
+    beat.touch()
+    assert _crar("alive", str(beat), "--max-age", "60").returncode == 0
