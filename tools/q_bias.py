@@ -4,7 +4,7 @@
         --scene test1 [--episodes 20] [--seed 0] [--out runs/qbias/ddpg-s0.json]
 
 Needs a full checkpoint (``trainer.pt`` beside the weights: the critics; a run's own
-``checkpoints/ckpt-<n>``, not a weights-only export or archive copy). Replays the same seeded
+``checkpoints/ckpt-<n>`` or a copy that kept ``trainer.pt``, as in ``docs/results-data/analysis/qbias/``; not a weights-only export). Replays the same seeded
 episodes as ``crar eval`` with the policy alone (no exploration, no correction) and, at every
 step t, compares the first critic's value of the state and the action taken, Q1(s_t, a_t), with
 the discounted return that followed, G_t = sum_k gamma^k r_{t+k}: the reward the learner sees
