@@ -113,6 +113,24 @@ def test_contract_add_poll_len_sample(replay_pair):
     assert s.poll() == 0  # nothing new
 
 
+def test_buffer_gather_widens_every_field_exactly():
+    """Sampled back as float32 (int64 for the version) with the stored values: a float16 scan
+    of 1.2345 m is stored as 1264 * 2**-10 = 1.234375 and comes back as exactly that."""
+    from crar_common.replay import ReplayBuffer
+
+    buf = ReplayBuffer(8)
+    b = make_batch(3)
+    b["scans"][1, 2, 7] = 1.2345
+    buf.add_batch({**b, "weights_version": np.array([5, 6, 7])})
+    g = buf.gather(np.array([1, 0, 1]))
+    assert all(t.dtype == torch.float32 for k, t in g._asdict().items() if k != "weights_version")
+    assert g.weights_version.dtype == torch.int64 and g.weights_version.tolist() == [6, 5, 6]
+    assert g.scans[0, 2, 7].item() == 1.234375 and g.scans[2, 2, 7].item() == 1.234375
+    assert g.scans[1, 2, 7].item() == 3.5
+    assert g.terminated.tolist() == [0.0, 1.0, 0.0]  # i % 7 == 0: transition 0 only
+    assert g.risk_masks.tolist() == [[1.0] * 3] * 3 and g.reward.tolist() == [1.0, 0.0, 1.0]
+
+
 def test_contract_capacity_keeps_the_newest(replay_pair):
     w, s, _ = replay_pair
     for k in range(15):  # 150 transitions into a capacity of 100

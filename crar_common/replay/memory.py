@@ -153,10 +153,11 @@ class ReplayBuffer:
         """The transitions at slots ``idx`` as float32 / int64 torch tensors."""
         out = {}
         for key in self.schema:
-            arr = self.data[key][idx]
-            if key != "weights_version":
-                arr = arr.astype(np.float32, copy=False)
-            out[key] = torch.from_numpy(arr)
+            t = torch.from_numpy(self.data[key][idx])
+            # widened by torch, not numpy: float16 -> float32 is exact either way, and numpy's
+            # conversion took 0.80 of a 0.90 ms sample(512) where torch's takes 0.1 ms (issue 13,
+            # bench/bench_learner.py's replay.sample row); float() returns float32 fields as they are
+            out[key] = t if key == "weights_version" else t.float()
         return TransitionBatch(**out)
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> TransitionBatch:
