@@ -6,7 +6,7 @@ interleaved rounds, one run):
 Rows, per torch thread count: the TD3 update at batch 512 in fp32 and with the hidden layers
 under bf16 autocast (``TD3Config.bf16``), each with Adam ``foreach`` and ``fused``; the critic
 step with the twin critics as one batched network (one bmm per layer); the predictor update
-(batch 256, all heads). Then "one learner update" = TD3 + predictor / ``update_every``, before
+(batch 256, all heads), with the net's forward as before session 9 and as now. Then "one learner update" = TD3 + predictor / ``update_every``, before
 (fp32, foreach, a predictor step on every update) and as configured now, measured as
 ``CRARLearner.update`` itself over blocks of ``update_every`` calls.
 
@@ -23,6 +23,7 @@ import dataclasses
 import statistics
 import sys
 import time
+import types
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -99,6 +100,16 @@ def timed(fn, iters: int, per: int = 1) -> list[float]:
     return out
 
 
+def forward_before(net: nn.Module, scans: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+    """RiskPredictorNet.forward as it was before session 9: Conv1d's own circular padding
+    (F.pad) and the pool as a reshape + amax. The same values and gradients bit for bit
+    (tests/test_predictor.py -k bit_for_bit)."""
+    h = net.attention(net.conv(torch.clamp(scans * net.inv_l_max, 0.0, 1.0)))
+    lp = h.shape[-1] // net.pool
+    h = h[..., : lp * net.pool].unflatten(-1, (lp, net.pool)).amax(-1).flatten(1)
+    return net.heads(net.fuse(torch.cat([net.scan_fc(h), net.robot_fc(feats)], dim=-1)))
+
+
 def bench(threads: int, iters: int, rounds: int) -> dict[str, float]:
     torch.set_num_threads(threads)
     b = filled_batch(4096, 512)
@@ -126,6 +137,11 @@ def bench(threads: int, iters: int, rounds: int) -> dict[str, float]:
     steps["critic step, two QNets, fp32 (as before)"] = (lambda: _critic_step(base, b), 1)
     steps["critic step, twin critics batched (bmm), fp32"] = (
         lambda: twin_critic_step(q, q_t, base.actor_target, q_opt, b, fp32), 1)
+    pred_before = RiskPredictorLearner(PredictorConfig())
+    pred_before.stage = 3
+    pred_before.net.forward = types.MethodType(forward_before, pred_before.net)
+    steps["predictor update, net as before (F.pad, amax pool)"] = (
+        lambda: pred_before.update(b.scans[:n], b.feats[:n], b.risk_labels[:n], b.risk_masks[:n]), 1)
     steps["predictor update (batch 256, 3 heads)"] = (
         lambda: pred.update(b.scans[:n], b.feats[:n], b.risk_labels[:n], b.risk_masks[:n]), 1)
     steps["learner update before (fp32, foreach, predictor every update)"] = (lambda: before.update(b), 1)

@@ -41,6 +41,32 @@ def test_predictor_shapes_and_fast_path(circular: bool) -> None:
         np.testing.assert_allclose(got, out[i].clamp(0, 1).detach().numpy(), atol=1e-5)
 
 
+@pytest.mark.parametrize("circular", [True, False])
+def test_predictor_forward_equals_torch_layers_bit_for_bit(circular: bool) -> None:
+    """The forward's concatenated circular padding and its max of even / odd positions give the
+    values and gradients of Conv1d(padding_mode="circular") and MaxPool1d(2), exactly."""
+    torch.manual_seed(3)
+    net = RiskPredictorNet(PredictorConfig(conv_circular_pad=circular))
+    ref_pool = torch.nn.MaxPool1d(net.pool)
+
+    def reference(scans: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        h = net.attention(net.conv(torch.clamp(scans * net.inv_l_max, 0.0, 1.0)))
+        z = torch.cat([net.scan_fc(ref_pool(h).flatten(1)), net.robot_fc(feats)], dim=-1)
+        return net.heads(net.fuse(z))
+
+    scans, feats = torch.rand(64, 3, 180) * 4.0, torch.rand(64, 6) * 2 - 1
+    target = torch.rand(64, 3)
+    grads = []
+    for fn in (net.forward, reference):
+        net.zero_grad(set_to_none=True)
+        out = fn(scans, feats)
+        ((out - target) ** 2).mean().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in net.parameters()]))
+    (out_a, g_a), (out_b, g_b) = grads
+    assert torch.equal(out_a, out_b)
+    assert all(torch.equal(a, b) for a, b in zip(g_a, g_b, strict=True))
+
+
 def test_masked_mse_ignores_masked_entries() -> None:
     pred = torch.tensor([[0.5, 9.0, 9.0], [0.2, 0.4, -9.0]])
     target = torch.tensor([[0.1, 0.0, 0.0], [0.2, 0.1, 0.0]])

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from numpy.lib.stride_tricks import sliding_window_view
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from crar_common.agents.config import PredictorConfig, TD3Config
 
@@ -155,14 +156,26 @@ class RiskPredictorNet(nn.Module):
         self.register_buffer("inv_l_max", torch.tensor(1.0 / cfg.l_max), persistent=False)
 
     def forward(self, scans: Tensor, feats: Tensor) -> Tensor:
-        x = torch.clamp(scans * self.inv_l_max, 0.0, 1.0)
-        h = self.attention(self.conv(x))
-        # MaxPool1d(pool) as a reshape and a max: the same values, about a quarter of the time of
-        # torch's max_pool1d on these small maps (issue 13, bench/bench_learner_levers.py). On a
-        # tie amax splits the gradient where max_pool picks one entry; ties here are ReLU zeros,
-        # whose gradient is zero either way.
+        h = torch.clamp(scans * self.inv_l_max, 0.0, 1.0)
+        for m in self.conv:
+            if isinstance(m, nn.Conv1d) and m.padding_mode == "circular" and m.padding[0] > 0:
+                # the circular padding Conv1d does, as a concatenation of the wrapped ends and an
+                # unpadded convolution: the same values and gradients bit for bit, with a cheaper
+                # backward than F.pad's (issue 13, bench/bench_learner_levers.py "predictor net")
+                p = m.padding[0]
+                h = F.conv1d(torch.cat([h[..., -p:], h, h[..., :p]], dim=-1), m.weight, m.bias, m.stride)
+            else:
+                h = m(h)
+        h = self.attention(h)
+        # MaxPool1d(pool) without max_pool1d, whose backward is slow on these small maps (issue
+        # 13): for pool 2 the elementwise maximum of the even and the odd positions, otherwise a
+        # reshape and an amax; the same values either way. On a tie both split the gradient where
+        # max_pool picks one entry; ties here are ReLU zeros, whose gradient is zero either way.
         lp = h.shape[-1] // self.pool
-        h = h[..., : lp * self.pool].unflatten(-1, (lp, self.pool)).amax(-1).flatten(1)
+        if self.pool == 2:
+            h = torch.maximum(h[..., 0 : 2 * lp : 2], h[..., 1 : 2 * lp : 2]).flatten(1)
+        else:
+            h = h[..., : lp * self.pool].unflatten(-1, (lp, self.pool)).amax(-1).flatten(1)
         z = torch.cat([self.scan_fc(h), self.robot_fc(feats)], dim=-1)
         return self.heads(self.fuse(z))
 
