@@ -161,7 +161,7 @@ class RiskPredictorNet(nn.Module):
             if isinstance(m, nn.Conv1d) and m.padding_mode == "circular" and m.padding[0] > 0:
                 # the circular padding Conv1d does, as a concatenation of the wrapped ends and an
                 # unpadded convolution: the same values and gradients bit for bit, with a cheaper
-                # backward than F.pad's (issue 13, bench/bench_learner_levers.py "predictor net")
+                # backward than F.pad's (issue 13, bench/bench_learner_levers.py, "net as before" row)
                 p = m.padding[0]
                 h = F.conv1d(torch.cat([h[..., -p:], h, h[..., :p]], dim=-1), m.weight, m.bias, m.stride)
             else:
