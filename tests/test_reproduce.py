@@ -375,3 +375,31 @@ def test_training_wall_time_counts_every_session_of_a_resumed_run(tmp_path):
     assert training_wall_s(tmp_path, "a", 0) == 35.0
     assert training_wall_s(tmp_path, "b", 0) == 40.0
     assert training_wall_s(tmp_path, "c", 0) is None
+
+
+def test_training_hall_against_validation_after_the_first_quarter(tmp_path):
+    """An 8-episode run (first quarter: episodes 1-2): training episodes 3-8 succeed 3 of 6 times
+    (0.50); its validations after episode 2 are at episode 4 (logged twice, as after a resume: the
+    later 0.2 counts) and 8 (0.4), mean 0.30; episode 2's 1.0 is left out. Gap +0.20. A TD3 run
+    with no validation after the first quarter gets no row."""
+    from crar_common.reproduce.report import generalisation_md, train_vs_validation
+
+    def ep(e, outcome):
+        return {"episode": e, "outcome": outcome, "success_rate_20": 0.0, "correction_on": False}
+
+    recs = [ep(1, "collision"), ep(2, "success"), {"eval": {"episode": 2, "SR": 1.0}},
+            ep(3, "success"), ep(4, "collision"), {"eval": {"episode": 4, "SR": 0.0}},
+            ep(4, "success"), {"eval": {"episode": 4, "SR": 0.2}},  # episode 4 again after a resume
+            ep(5, "timeout"), ep(6, "collision"), ep(7, "success"), ep(8, "collision"),
+            {"eval": {"episode": 8, "SR": 0.4}}]
+    # training episodes 3-8 (episode 4's later record, a success): 3, 4, 7 succeed -> 3 of 6
+    for name, rows in (("crar", recs), ("td3", [ep(1, "success"), {"eval": {"episode": 1, "SR": 1.0}}])):
+        d = run_dir(tmp_path, name, 0)
+        d.mkdir(parents=True)
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    t, v = train_vs_validation(tmp_path, "crar", 0, after=2)
+    assert t == pytest.approx(0.5) and v == pytest.approx(0.3)
+    assert train_vs_validation(tmp_path, "td3", 0, after=2) is None
+    prof = replace(TINY_PAPER, episodes=8, seeds={"crar": (0,), "td3": (0,)})
+    md = generalisation_md(tmp_path, prof)
+    assert "episodes 3-8" in md and "| CRAR | 0.50 | 0.30 | +0.20 |" in md and "| TD3 |" not in md

@@ -182,6 +182,42 @@ def convergence_summary(out: Path, profile: Profile, level: float = 0.9) -> str:
     return "\n".join(rows)
 
 
+def validation_records(out: Path, method: str, seed: int) -> list[dict]:
+    """A run's validation records (`{"eval": {...}}` lines) in episode order, the last of an
+    episode validated twice (as after a resume)."""
+    evs = {}
+    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if isinstance(r.get("eval"), dict) and "SR" in r["eval"]:
+            evs[r["eval"]["episode"]] = r["eval"]
+    return [evs[e] for e in sorted(evs)]
+
+
+def train_vs_validation(out: Path, method: str, seed: int, after: int) -> tuple[float, float] | None:
+    """(training-scene SR, validation SR) of one run over its episodes after `after`: the share
+    of training episodes that succeeded and the mean SR of the validations made in that span."""
+    tr = [r["outcome"] == "success" for r in training_episodes(out, method, seed) if r["episode"] > after]
+    va = [v["SR"] for v in validation_records(out, method, seed) if v["episode"] > after]
+    return (float(np.mean(tr)), float(np.mean(va))) if tr and va else None
+
+
+def generalisation_md(out: Path, profile: Profile) -> str:
+    """The training hall against the validation scene (test1, seeds 1000+) after the first quarter
+    of training: how much of what a policy does in the hall carries over to a test scene."""
+    after = profile.episodes // 4
+    rows = [f"| method | training-scene SR, episodes {after + 1}-{profile.episodes}, per seed | validation SR (test1), "
+            "same episodes, per seed | gap, mean over seeds |", "|---|---|---|---|"]
+    for m in profile.methods:
+        got = [train_vs_validation(out, m, s, after) for s in profile.seeds[m]]
+        got = [g for g in got if g is not None]
+        if not got:
+            continue
+        gap = np.mean([t - v for t, v in got])
+        rows.append(f"| {LABELS[m]} | {', '.join(f'{t:.2f}' for t, _ in got)} | "
+                    f"{', '.join(f'{v:.2f}' for _, v in got)} | {gap:+.2f} |")
+    return "\n".join(rows)
+
+
 def checkpoints_md(results: dict, profile: Profile) -> str:
     """SR of each run's tables checkpoint beside its other checkpoint, per scene."""
     from crar_common.reproduce.evaluate import also_label
@@ -364,6 +400,11 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
         convergence(out, profile),
         "",
         convergence_summary(out, profile),
+        "",
+        "The training hall against the validation scene after the first quarter of training (training "
+        "episodes run with exploration noise; validations are noise-free):",
+        "",
+        generalisation_md(out, profile),
         "",
         "## The k_eta gate",
         "",
