@@ -18,7 +18,7 @@ from crar_common.reproduce.evaluate import ORCA
 from crar_common.reproduce.figures import LABELS
 from crar_common.reproduce.paper import PAPER
 from crar_common.reproduce.profiles import ALL_METHODS, Profile
-from crar_common.reproduce.train import run_config, run_dir
+from crar_common.reproduce.train import run_config, run_dir, validations
 
 TABLES = {  # table -> (scenes, methods in the paper's row order)
     "III": (("test1", "test2"), (ORCA, "ddpg", "td3", "sesn", "o-td3", "crar")),
@@ -182,22 +182,11 @@ def convergence_summary(out: Path, profile: Profile, level: float = 0.9) -> str:
     return "\n".join(rows)
 
 
-def validation_records(out: Path, method: str, seed: int) -> list[dict]:
-    """A run's validation records (`{"eval": {...}}` lines) in episode order, the last of an
-    episode validated twice (as after a resume)."""
-    evs = {}
-    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        if isinstance(r.get("eval"), dict) and "SR" in r["eval"]:
-            evs[r["eval"]["episode"]] = r["eval"]
-    return [evs[e] for e in sorted(evs)]
-
-
 def train_vs_validation(out: Path, method: str, seed: int, after: int) -> tuple[float, float] | None:
     """(training-scene SR, validation SR) of one run over its episodes after `after`: the share
     of training episodes that succeeded and the mean SR of the validations made in that span."""
     tr = [r["outcome"] == "success" for r in training_episodes(out, method, seed) if r["episode"] > after]
-    va = [v["SR"] for v in validation_records(out, method, seed) if v["episode"] > after]
+    va = [v["SR"] for v in validations(out, method, seed) if v["episode"] > after]
     return (float(np.mean(tr)), float(np.mean(va))) if tr and va else None
 
 
