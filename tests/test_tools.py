@@ -124,3 +124,38 @@ def test_q_bias_replays_the_evaluation_episodes(tmp_path):
     shutil.copytree(ck, weights_only, ignore=shutil.ignore_patterns("trainer.pt", "replay.npz"))
     with pytest.raises(SystemExit):
         main(["--checkpoint", str(weights_only), "--episodes", "1"])
+
+
+def test_timeout_anatomy_a_robot_frozen_before_a_box():
+    # the robot stands at (3, 10) facing the box whose face is x = 5.5 (tests/test_env.py: the
+    # straight-ahead beam reads 2.5 m); 3 s limit at dt 0.1 = 30 steps, all at speed 0: frozen,
+    # still for all 3.0 s, no progress toward the goal 12 m east
+    from timeout_anatomy import timeouts
+
+    box = {"kind": "box", "name": "box", "center": [6.0, 10.0], "size": [1.0, 1.0], "height": 1.0}
+    env = NavEnv(make_scene([box], [], time_limit_s=3.0))
+    rows = timeouts(StopPolicy(), env, [{"seed": 0, "options": {"episode": spec((3.0, 10.0, 0.0), (15.0, 10.0))}}],
+                    1.0)
+    env.close()
+    assert len(rows) == 1
+    r = rows[0]
+    assert r["kind"] == "frozen" and r["steps"] == 30 and r["still_s"] == pytest.approx(3.0)
+    assert r["progress_m"] == 0.0 and r["rho_start_m"] == pytest.approx(12.0)
+    assert r["speed_last_window"] == 0.0 and r["min_range_end_m"] == pytest.approx(2.5, abs=1e-3)
+
+
+def test_timeout_anatomy_a_robot_driving_away_and_an_arrival_left_out():
+    # at 1 m/s facing away from a goal 3 m east: after 30 steps it is 6 m off, progress -3 m,
+    # closest 3 m (the start), moving over the last second: wandering. The same drive facing the
+    # goal arrives (3 m at 1 m/s within the 3 s) and is not a timeout: no record
+    from timeout_anatomy import timeouts
+
+    env = NavEnv(make_scene([], [], time_limit_s=3.0))
+    rows = timeouts(Forward(), env, [{"seed": 0, "options": {"episode": spec((15.0, 10.0, math.pi), (18.0, 10.0))}},
+                                     {"seed": 0, "options": {"episode": spec((15.0, 10.0, 0.0), (18.0, 10.0))}}], 1.0)
+    env.close()
+    assert [r["episode"] for r in rows] == [0]
+    r = rows[0]
+    assert r["kind"] == "wandering" and r["still_s"] == 0.0
+    assert r["progress_m"] == pytest.approx(-3.0) and r["rho_min_m"] == pytest.approx(3.0)
+    assert r["speed_last_window"] == pytest.approx(1.0)

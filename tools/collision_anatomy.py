@@ -20,8 +20,6 @@ Prints one line per collision and the counts; ``--out`` writes them as JSON.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import re
 import sys
@@ -29,9 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from replay_common import replay, replay_parser, write_out  # noqa: E402
+
 from crar_common.env.nav_env import NavEnv  # noqa: E402
-from crar_common.env.scene import episode_seed  # noqa: E402
-from crar_common.evaluation import make_policy  # noqa: E402
 
 
 def anatomy(policy, env: NavEnv, resets: list[dict], window_s: float) -> list[dict]:
@@ -69,20 +67,8 @@ def anatomy(policy, env: NavEnv, resets: list[dict], window_s: float) -> list[di
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", required=True)
-    ap.add_argument("--scene", default="test1")
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0, help="the test seed (crar eval's --seed)")
-    ap.add_argument("--window", type=float, default=1.0, help="seconds before contact")
-    ap.add_argument("--out", type=Path)
-    a = ap.parse_args()
-    env = NavEnv(a.scene)
-    try:
-        rows = anatomy(make_policy(a.policy), env, [{"seed": episode_seed(a.seed, i)} for i in range(a.episodes)],
-                       a.window)
-    finally:
-        env.close()
+    a = replay_parser(__doc__, "test1", 1.0, "seconds before contact").parse_args()
+    rows, env = replay(anatomy, a)
     for r in rows:
         print(f"episode {r['episode']:3d} pedestrian{r['pedestrian']}: gap {r['gap_m']:.2f} m {a.window:g} s before, "
               f"closed by robot {r['closed_by_robot_m']:+.2f} m, by pedestrian {r['closed_by_pedestrian_m']:+.2f} m, "
@@ -96,10 +82,7 @@ def main() -> None:
           f"{walked} walked into by the pedestrian, {len(rows) - walked} driven into by the robot; "
           f"{slow} with the robot under 0.1 m/s at contact; {faster} with a pedestrian faster than the robot's "
           f"top speed ({v_max:g} m/s)")
-    if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps({"policy": a.policy, "scene": a.scene, "episodes": a.episodes, "seed": a.seed,
-                                     "window_s": a.window, "collisions": rows}, indent=1))
+    write_out(a, "collisions", rows)
 
 
 if __name__ == "__main__":
