@@ -159,3 +159,35 @@ def test_timeout_anatomy_a_robot_driving_away_and_an_arrival_left_out():
     assert r["kind"] == "wandering" and r["still_s"] == 0.0
     assert r["progress_m"] == pytest.approx(-3.0) and r["rho_min_m"] == pytest.approx(3.0)
     assert r["speed_last_window"] == pytest.approx(1.0)
+
+
+class Circle:
+    """Drives a circle: 1 m/s at 1 rad/s (radius 1 m, one lap in 2 pi s)."""
+
+    name = "circle"
+
+    def reset(self, env) -> None:
+        pass
+
+    def act(self, obs, info):
+        return [1.0, 1.0]
+
+
+def test_timeout_anatomy_a_robot_circling():
+    # 10 s limit, window 6.3 s = 63 steps of 0.1 m each turning by 0.1 rad: 6.3 m driven along a
+    # regular polygon (side 0.1 m, exterior angle 0.1 rad) whose vertices lie on a circle of radius
+    # R = 0.05 / sin(0.05); the chord between the window's ends is 2 R |sin(6.3 / 2)| = 0.017 m,
+    # under a quarter of the path: circling. A straight drive over the same window nets all of it
+    from timeout_anatomy import timeouts
+
+    env = NavEnv(make_scene([], [], time_limit_s=10.0))
+    rows = timeouts(Circle(), env, [{"seed": 0, "options": {"episode": spec((10.0, 10.0, 0.0), (18.0, 3.0))}}], 6.3)
+    straight = timeouts(Forward(), env, [{"seed": 0, "options": {"episode": spec((2.0, 10.0, 0.0), (2.0, 18.0))}}],
+                        6.3)
+    env.close()
+    r = rows[0]
+    assert r["kind"] == "circling" and r["speed_last_window"] == pytest.approx(1.0)
+    assert r["path_last_window_m"] == pytest.approx(6.3)
+    assert r["net_last_window_m"] == pytest.approx(2 * 0.05 / math.sin(0.05) * abs(math.sin(6.3 / 2)), abs=1e-6)
+    s = straight[0]
+    assert s["kind"] == "wandering" and s["net_last_window_m"] == pytest.approx(6.3)
