@@ -11,7 +11,6 @@ exactly as in evaluation) and, for every episode that ends by the time limit, re
   0.05 m/s when the episode ended (the trailing stretch, s);
 - the nearest LiDAR range at the end (m): a robot that stopped short of a wall or an obstacle
   sees it there;
-
 - the path driven over the last window and the straight distance between its ends (m).
 
 A timeout is **frozen** when the robot's mean speed over the last window is below 0.05 m/s (it
