@@ -403,3 +403,35 @@ def test_training_hall_against_validation_after_the_first_quarter(tmp_path):
     prof = replace(TINY_PAPER, episodes=8, seeds={"crar": (0,), "td3": (0,)})
     md = generalisation_md(tmp_path, prof)
     assert "episodes 3-8" in md and "| CRAR | 0.50 | 0.30 | +0.20 |" in md and "| TD3 |" not in md
+
+
+def test_commit_archive_with_nothing_new_and_work_elsewhere(tmp_path, monkeypatch, caplog):
+    """An unchanged archive beside someone's unstaged edit is not a failure (git commit -- . alone
+    would exit 1 there: "no changes added to commit"); a changed one is committed alone."""
+    import logging
+
+    from crar_common.reproduce.pipeline import commit_archive
+
+    for k in ("GIT_AUTHOR_NAME", "GIT_COMMITTER_NAME", "GIT_AUTHOR_EMAIL", "GIT_COMMITTER_EMAIL"):
+        monkeypatch.setenv(k, "t@t" if "EMAIL" in k else "t")
+    repo = tmp_path / "repo"
+    arch = repo / "archive"
+    arch.mkdir(parents=True)
+    _git(repo, "init", "-q")
+    (arch / "a.json").write_text("1")
+    (repo / "notes.md").write_text("draft")
+    _git(repo, "add", ".")
+    _git(repo, "commit", "-q", "-m", "root")
+    (repo / "notes.md").write_text("draft, edited")  # unstaged work outside the archive
+    with caplog.at_level(logging.INFO, logger="crar_common.reproduce.pipeline"):
+        assert commit_archive(arch, "nothing new") is True
+    assert "unchanged: nothing to commit" in caplog.text and "failed" not in caplog.text
+    assert _git(repo, "log", "--format=%s").split("\n")[0] == "root"
+    (arch / "a.json").write_text("2")
+    assert commit_archive(arch, "archive changed") is True
+    assert _git(repo, "log", "--format=%s").split("\n")[0] == "archive changed"
+    assert _git(repo, "show", "--name-only", "--format=", "HEAD").split() == ["archive/a.json"]
+    assert "notes.md" in _git(repo, "diff", "--name-only")  # still unstaged, not taken
+    outside = tmp_path / "not-a-repo"
+    outside.mkdir()
+    assert commit_archive(outside, "x") is False

@@ -280,16 +280,29 @@ def commit_archive(dest: Path, message: str) -> bool:
     False (logged) where it is not in a git work tree or git fails."""
     import subprocess
 
-    top = subprocess.run(["git", "-C", str(dest), "rev-parse", "--show-toplevel"], capture_output=True, text=True)
-    if top.returncode != 0:
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", "-C", str(dest), *args], capture_output=True, text=True)
+
+    if git("rev-parse", "--show-toplevel").returncode != 0:
         log.warning("archive %s is not in a git work tree: not committed", dest)
         return False
-    for cmd in (["git", "-C", str(dest), "add", "--", "."],
-                ["git", "-C", str(dest), "commit", "-q", "-m", message, "--", "."]):
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode != 0 and "nothing to commit" not in r.stdout + r.stderr:
-            log.warning("%s failed: %s", " ".join(cmd), (r.stderr or r.stdout).strip())
-            return False
+
+    def failed(args: tuple[str, ...], r: subprocess.CompletedProcess) -> bool:
+        log.warning("git %s failed: %s", " ".join(args), (r.stderr or r.stdout).strip())
+        return False
+
+    add = ("add", "--", ".")
+    if (r := git(*add)).returncode != 0:
+        return failed(add, r)
+    staged = ("diff", "--cached", "--quiet", "--", ".")  # 0: nothing staged under the archive, 1: something
+    if (r := git(*staged)).returncode == 0:  # git commit would fail here whenever work elsewhere is unstaged
+        log.info("archive %s unchanged: nothing to commit", dest)
+        return True
+    if r.returncode != 1:
+        return failed(staged, r)
+    commit = ("commit", "-q", "-m", message, "--", ".")
+    if (r := git(*commit)).returncode != 0:
+        return failed(commit, r)
     log.info("committed %s: %s", dest, message)
     return True
 
