@@ -191,3 +191,38 @@ def test_timeout_anatomy_a_robot_circling():
     assert r["net_last_window_m"] == pytest.approx(2 * 0.05 / math.sin(0.05) * abs(math.sin(6.3 / 2)), abs=1e-6)
     s = straight[0]
     assert s["kind"] == "wandering" and s["net_last_window_m"] == pytest.approx(6.3)
+
+
+def test_goal_clip_changes_only_a_distance_beyond_the_limit():
+    from goal_clip import ClippedGoal, longest_start_goal
+
+    from crar_common.env.scene import scene_from_dict
+
+    class Recorder:
+        name = "rec"
+        env_config = "cfg"
+
+        def __init__(self):
+            self.seen = []
+
+        def reset(self, env):
+            pass
+
+        def act(self, obs, info):
+            self.seen.append(dict(info))
+            return [0.0, 0.0]
+
+    rec = Recorder()
+    clip = ClippedGoal(rec, 29.5)
+    far = {"goal_distance": 53.4, "goal_bearing": 0.3, "scan": "s", "velocity": (0.0, 0.0)}
+    near = {"goal_distance": 12.0, "goal_bearing": -1.0, "scan": "s", "velocity": (1.0, 0.5)}
+    clip.act(None, far)
+    clip.act(None, near)
+    assert rec.seen[0] == {**far, "goal_distance": 29.5} and far["goal_distance"] == 53.4  # caller's dict kept
+    assert rec.seen[1] == near and clip.env_config == "cfg"
+    # a hall whose start is always (2, 2) and goal always (5, 6): every draw is 5 m (3-4-5)
+    hall = scene_from_dict({
+        "name": "fixed", "size": [20.0, 20.0], "time_limit_s": 10.0, "obstacles": [], "pedestrians": [],
+        "speed_range": [1.0, 1.0], "start_region": {"x": [2, 2], "y": [2, 2]},
+        "goal_region": {"x": [5, 5], "y": [6, 6]}, "min_start_goal": 1.0, "spawn_clearance": 0.1})
+    assert longest_start_goal(hall, 5) == pytest.approx(5.0)
