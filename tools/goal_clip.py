@@ -4,10 +4,10 @@ goal distance the policy is given clipped to the training hall's longest.
     python tools/goal_clip.py --policy CHECKPOINT [--policy ...] [--scene test2] [--episodes 100]
         [--seed 0] [--train-scene train] [--out FILE]
 
-Test env 2's start-goal distances are 50-58 m; the training hall's are at most about 29 m, so the
+Test env 2's start-goal distances are 50-58 m; the training hall's at most about 30 m, so the
 goal-distance input rho' = rho / rho_max (eq. 22) takes values there that no policy met in training.
-This tool measures the hall's longest start-goal distance D over ``--draws`` seeded training
-episodes, then runs ``crar eval``'s episodes (the same seeds, the same environment config) twice per
+This tool measures the hall's longest start-goal distance D over ``--draws`` seeded draws of
+its episodes (``crar eval``'s seeds on the hall), then runs ``crar eval``'s episodes (the same seeds, the same environment config) twice per
 policy: as evaluated, and with the distance the policy is given replaced by min(rho, D) at every
 step. Nothing else changes (the bearing, the scan, the simulator, the reward, the success test all
 see the true goal); within D of the goal the two runs' inputs are equal. A policy whose SR rises
@@ -69,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for path in a.policy:
         row = {"policy": path}
-        for label, pol in (("as evaluated", make_policy(path)), ("goal distance clipped", None)):
-            if pol is None:
-                pol = ClippedGoal(make_policy(path), limit)
+        for label, pol in (("as evaluated", make_policy(path)), ("goal distance clipped",
+                                                                 ClippedGoal(make_policy(path), limit))):
             res = evaluate(pol, a.scene, a.episodes, a.seed, config=getattr(pol, "env_config", None), progress=False)
             agg = res["aggregate"]
             row[label] = {k: agg[k] for k in ("SR", "CR", "TR")}
