@@ -115,13 +115,15 @@ def observe_batch(params: ActingParams, states: Sequence[RobotState],
                       else np.asarray(inputs[0].scan, np.float32)[None], robot)
     obs = build_observations(scans, [x.rho for x in inputs], [x.phi for x in inputs], [x.v for x in inputs],
                              [x.omega for x in inputs], robot, params.rho_max)
-    stacks = []
-    for st, scan in zip(states, scans, strict=True):
-        frames = st.scans if st.scans else (scan, scan)  # first frame of an episode fills t-2, t-1
-        stacks.append(np.stack((*frames, scan)[-N_FRAMES:]))
+    stacked = np.empty((n, N_FRAMES, scans.shape[1]), np.float32)  # [robot, t-2..t, beam]
+    for i, st in enumerate(states):
+        frames = (*(st.scans if st.scans else (scans[i], scans[i])), scans[i])[-N_FRAMES:]
+        for k, frame in enumerate(frames):  # the first frame of an episode fills t-2 and t-1
+            stacked[i, k] = frame
+    stacks = list(stacked)
     feats = [robot_features(obs[i], scans[i], robot.l_max) for i in range(n)]
     if params.use_predictor:
-        predicted = params.predictor.batch(np.stack(stacks), np.stack(feats))
+        predicted = params.predictor.batch(stacked, feats[0][None] if n == 1 else np.stack(feats))
     else:
         predicted = np.zeros((n, 3), np.float32)
     trusted = _trusted(params)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from crar_common import jit
 from crar_common.agents.kernels import BatchRiskPredictor, NumpyPolicy
 from crar_common.agents.policy import InferencePolicy
 from crar_common.run_config import CRARConfig
@@ -61,6 +62,7 @@ class ActingParams:
     def from_policy(cls, cfg: CRARConfig, policy: InferencePolicy, trusted=(False, False, False),
                     version: int = 0, rho_max: float | None = None) -> ActingParams:
         """From torch networks (copied: later changes to them are not seen)."""
+        jit.warm_up()  # the compiled acting kernels, once per process
         pred = BatchRiskPredictor(policy.predictor) if policy.predictor is not None else None
         return cls(cfg, NumpyPolicy(policy.net), pred, _trusted3(trusted), training_rho_max(cfg, rho_max),
                    int(version))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from crar_common import jit
 from crar_common.agents.networks import FastRiskPredictor, PolicyNet
 
 
@@ -63,10 +64,29 @@ class BatchRiskPredictor(FastRiskPredictor):
             else:
                 idx = np.where((pos < 0) | (pos >= length), length, pos)
             w_tc = w.reshape(c_in, self.kernel, -1).transpose(1, 0, 2).reshape(self.kernel * c_in, -1)
-            self._gathers.append((idx, np.ascontiguousarray(w_tc), b))
+            self._gathers.append((np.ascontiguousarray(idx, np.int64), np.ascontiguousarray(w_tc), b))
             length = idx.shape[0]
+        # the compiled kernel (crar_common.jit) takes the net of the paper's shape: two
+        # convolutions and two robot layers; any other shape runs batch_numpy
+        self._jit_args = None
+        if jit.ENABLED and len(self._gathers) == 2 and len(self.robot) == 2:
+            (i1, w1, b1), (i2, w2, b2) = self._gathers
+            (r1w, r1b), (r2w, r2b) = self.robot
+            c = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+            self._jit_args = (i1, c(w1), c(b1), i2, c(w2), c(b2), c(self.gate_w), c(self.gate_b), int(self.pool),
+                              c(self.scan_w), c(self.scan_b), c(r1w), c(r1b), c(r2w), c(r2b), c(self.fuse_w),
+                              c(self.fuse_b), c(self.head_w), c(self.head_b))
 
     def batch(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
+        if self._jit_args is not None:
+            scans = np.ascontiguousarray(scans, np.float32)
+            out = np.empty((scans.shape[0], self.head_b.shape[0]), np.float32)
+            jit.predict(scans, np.ascontiguousarray(feats, np.float32), self.inv_l_max, *self._jit_args, out)
+            return out
+        return self.batch_numpy(scans, feats)
+
+    def batch_numpy(self, scans: np.ndarray, feats: np.ndarray) -> np.ndarray:
+        """``batch`` with NumPy (the reference for ``jit.predict``)."""
         h = np.asarray(scans, np.float32) * self.inv_l_max
         np.maximum(h, 0.0, out=h)  # clip(h, 0, 1) without np.clip's wrapper cost
         np.minimum(h, 1.0, out=h)

@@ -26,6 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from crar_common import jit
 from crar_common.risk.config import RiskConfig
 
 
@@ -49,6 +50,19 @@ def _dp_tables(part: int, max_jump: int,
     return nb, first, pref
 
 
+@lru_cache(maxsize=32)
+def _dp_arrays(part: int, max_jump: int, j_r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """_dp_tables as arrays for ``jit.min_score_path``: (nb, first int[part], pref int[part, W]
+    padded with -1, pref_len int[part])."""
+    nb, first, pref = _dp_tables(part, max_jump, j_r)
+    width = max(len(p) for p in pref)
+    pref_a = np.full((part, width), -1, np.int64)
+    for j, p in enumerate(pref):
+        pref_a[j, : len(p)] = p
+    return (np.ascontiguousarray(nb, np.int64), np.array(first, np.int64), pref_a,
+            np.array([len(p) for p in pref], np.int64))
+
+
 def min_score_path(score: np.ndarray, max_jump: int, j_r: int = 0,
                    tie_tol: float = 1e-6) -> tuple[np.ndarray, float]:
     """Exact solution of eq. (11)-(12).
@@ -59,8 +73,13 @@ def min_score_path(score: np.ndarray, max_jump: int, j_r: int = 0,
     tie_tol: cost-to-go values within this of the best count as ties.
     Returns (columns int64[layer], total = sum_i score[i, columns[i]] as float).
     """
-    s = np.asarray(score, dtype=np.float64)
+    s = np.ascontiguousarray(score, dtype=np.float64)
     layer, part = s.shape
+    if jit.ENABLED:  # the same DP and walk as loops: the same columns and total, bit for bit
+        cols = np.empty(layer, np.int64)
+        total = jit.min_score_path(s, *_dp_arrays(part, max(int(max_jump), 0), int(j_r) % part), float(tie_tol),
+                                   cols)
+        return cols, float(total)
     nb, first, pref = _dp_tables(part, max(int(max_jump), 0), int(j_r) % part)
     # backward DP, eq. (11) under eq. (12): g[i, j] = s[i, j] + min_{|d| <= m} g[i+1, j+d]
     g = np.empty_like(s)

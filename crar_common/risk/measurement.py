@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from crar_common import jit
 from crar_common.risk.config import RiskConfig
 
 
@@ -45,6 +46,7 @@ class _Geometry(NamedTuple):
     k2: float
     k3: np.ndarray  # float[layer, 1, 1]
     ones: np.ndarray  # float[n_l]
+    flat: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # r_lo, r_hi, k0, k3 as float[layer]
 
 
 @lru_cache(maxsize=16)
@@ -70,7 +72,8 @@ def _geometry(cfg: RiskConfig) -> _Geometry:
                      r_hi2=(r_hi**2)[:, None], inv_area=inv_area[:, None], bearing=bearing,
                      u0=(bearing + math.pi) / math.pi, k0=k0[:, None],
                      k1=-cfg.w_lidar * alpha, k2=-cfg.w_lidar * beta,
-                     k3=(-cfg.w_area * inv_area / n_l)[:, None, None], ones=np.ones(n_l))
+                     k3=(-cfg.w_area * inv_area / n_l)[:, None, None], ones=np.ones(n_l),
+                     flat=(r_lo.copy(), r_hi.copy(), k0.copy(), -cfg.w_area * inv_area / n_l))
 
 
 def column_bearings(cfg: RiskConfig) -> np.ndarray:
@@ -157,8 +160,21 @@ def compute_score_grid(scan: np.ndarray, goal_bearing: float, cfg: RiskConfig) -
     Same value as w_lidar*Psi_lidar + w_area*Psi_area + w_angle*Psi_angle of score_terms, with
     the terms expanded into sums over the clipped rays c = clip(l_h, r_i, r_{i+1}):
     score = k0_i + k1 * min_h c + sum_h c (k2 + k3_i c) + w_angle * Psi_angle (coefficients
-    in _geometry); about half the numpy calls of the reference form.
+    in _geometry); about half the numpy calls of the reference form. With the compiled
+    kernels on (``crar_common.jit``) the same sum runs as loops in ``jit.score_grid``.
     """
+    g = _geometry(cfg)
+    if jit.ENABLED:
+        out = np.empty((cfg.layer, cfg.part), np.float32)
+        r_lo, r_hi, k0, k3 = g.flat
+        jit.score_grid(np.asarray(scan), float(goal_bearing), g.idx, r_lo, r_hi, k0, g.k1, g.k2, k3, g.u0,
+                       float(cfg.w_angle), out)
+        return out
+    return _score_grid_numpy(scan, goal_bearing, cfg)
+
+
+def _score_grid_numpy(scan: np.ndarray, goal_bearing: float, cfg: RiskConfig) -> np.ndarray:
+    """compute_score_grid with NumPy (the reference for ``jit.score_grid``)."""
     g = _geometry(cfg)
     rays = np.asarray(scan)[g.idx]  # (part, n_l), beams of each column
     c = np.minimum(np.maximum(rays, g.r_lo), g.r_hi)  # (layer, part, n_l), float64

@@ -24,6 +24,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from crar_common import jit
 from crar_common.risk.config import RiskConfig
 
 
@@ -96,18 +97,35 @@ def k_l_rule(min_l: float, cfg: RiskConfig) -> float:
     return cfg.k_l_base * (1.0 + cfg.k_l_gain * (l_crit - m) / (l_crit - cfg.l_leng_floor))
 
 
-def _terms(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float, float, float, float, float]:
+def _parts_numpy(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float]:
+    """(mu_area, n_obst, min_l) with NumPy: the reference for ``jit.real_risk_parts``."""
     ranges = np.minimum(np.asarray(scan), cfg.l_max)
     l_max = cfg.l_max
     # eq. (5) mu_area: mean over the equal ray wedges of the occluded fraction 1 - (l/l_max)^2
     mu_area = 1.0 - float(np.dot(ranges, ranges)) / (ranges.size * l_max * l_max)
-    # eq. (6): n_o = k_num * (n_obst - 1), n_obst clipped to [1, n_obst_max]
+    # eq. (6)'s n_obst
     n_obst = _count_obstacles(ranges, ranges < (l_max - cfg.hit_eps), cfg)
+    return mu_area, n_obst, float(ranges.min())
+
+
+def _parts(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float]:
+    """(mu_area, n_obst, min_l): compiled loops (``crar_common.jit``) unless they are off."""
+    if not jit.ENABLED:
+        return _parts_numpy(scan, cfg)
+    ranges = np.asarray(scan)
+    _, two_one_minus_cos = _scan_consts(ranges.shape[0])
+    mu_area, n_obst, min_l = jit.real_risk_parts(ranges, float(cfg.l_max), float(cfg.hit_eps), two_one_minus_cos,
+                                                 float(cfg.range_jump_abs), float(cfg.breakpoint_rel))
+    return mu_area, int(n_obst), min_l
+
+
+def _terms(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float, float, float, float, float]:
+    mu_area, n_obst, min_l = _parts(scan, cfg)  # eq. (5)'s mu_area, eq. (6)'s n_obst, min(l)
+    # eq. (6): n_o = k_num * (n_obst - 1), n_obst clipped to [1, n_obst_max]
     n_c = min(max(n_obst, 1), cfg.n_obst_max)
     k_num = k_num_rule(n_c, cfg)
     n_o = k_num * (n_c - 1)
     # eq. (7): l_leng = k_l / min(l) under l_crit, min(l) floored at the body radius
-    min_l = float(ranges.min())
     k_l = k_l_rule(min_l, cfg)
     l_leng = k_l / max(min_l, cfg.l_leng_floor) if k_l > 0.0 else 0.0
     return mu_area, n_obst, k_num, n_o, min_l, k_l, l_leng

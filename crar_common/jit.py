@@ -1,0 +1,297 @@
+"""Compiled acting kernels (issue 13: "the risk modules per control step: at most 0.15 ms").
+
+One control step of CRAR runs the real risk (eq. 5-7), the risk predictor's forward (Fig. 2),
+the score grid (eq. 8-10) and the minimum-score path (eq. 11-12) on one robot's data: arrays of
+3-900 numbers, for which NumPy's per-call cost (about 2-5 us a call, some 150 calls) is most of
+the time. These are the same computations as plain loops, compiled by numba (LLVM) once per
+machine and cached beside this file (``cache=True``; a process that finds the cache loads it in
+milliseconds). Hand-written rather than a library: no library computes these equations.
+
+The NumPy implementations stay the reference: every kernel here is tested against them
+(``tests/test_jit.py``), and ``CRAR_JIT=0`` in the environment makes every acting path use them
+instead (for example to replay an evaluation recorded before session 14 bit for bit; the
+compiled kernels sum in another order, so values differ in the last bits of a float32 and a
+few of 100 chaotic episodes may end differently). Kernels never allocate per sample beyond
+small work arrays and release the GIL (``nogil``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import math
+import os
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+# numba is a dependency (pyproject); without it (or with CRAR_JIT=0) the NumPy reference paths run.
+# It is imported on the first kernel call, not here: `crar alive` and the risk modules' importers
+# do not pay for it.
+ENABLED = (importlib.util.find_spec("numba") is not None
+           and os.environ.get("CRAR_JIT", "1").strip().lower() not in ("0", "false", "no", "off"))
+
+
+class _Kernel:
+    """A loop function compiled by numba on its first call (``cache=True``: from the on-disk
+    cache when one fits this machine), then called directly."""
+
+    __slots__ = ("fn", "options", "helpers", "compiled")
+
+    def __init__(self, fn, helpers: tuple[str, ...] = (), **options) -> None:
+        self.fn, self.options, self.helpers, self.compiled = fn, options, helpers, None
+
+    def __call__(self, *args):
+        c = self.compiled
+        if c is None:
+            import numba
+
+            for name in self.helpers:  # loop functions it calls: compiled first, under the same name
+                helper = globals()[name]
+                if not isinstance(helper, numba.core.registry.CPUDispatcher):
+                    globals()[name] = numba.njit(cache=True, nogil=True, **self.options)(helper)
+            c = self.compiled = numba.njit(cache=True, nogil=True, **self.options)(self.fn)
+        return c(*args)
+
+
+def _njit(fn, helpers: tuple[str, ...] = (), **options) -> _Kernel:
+    return _Kernel(fn, helpers, **options)
+
+
+# ------------------------------------------------------------------ real risk, eq. (5)-(7)
+def _real_risk_parts(ranges, l_max, hit_eps, two_one_minus_cos, range_jump_abs, breakpoint_rel):
+    """(mu_area, n_obst, min_l) of one scan: the loops of real_risk._terms / _count_obstacles."""
+    n = ranges.shape[0]
+    ss = 0.0
+    min_l = np.inf
+    for k in range(n):
+        r = min(float(ranges[k]), l_max)
+        ss += r * r
+        if r < min_l:
+            min_l = r
+    mu_area = 1.0 - ss / (n * l_max * l_max)  # eq. (5)'s occluded fraction
+    thr_hit = l_max - hit_eps
+    starts = 0
+    any_hit = False
+    for k in range(n):
+        r = min(float(ranges[k]), l_max)
+        p = min(float(ranges[k - 1]), l_max)  # k - 1 = -1 wraps to the last beam
+        hit = r < thr_hit
+        if not hit:
+            continue
+        any_hit = True
+        d = r - p
+        gap2 = d * d + two_one_minus_cos * (r * p)
+        thr = range_jump_abs + breakpoint_rel * min(r, p)
+        joined = gap2 <= thr * thr and p < thr_hit
+        if not joined:
+            starts += 1
+    if starts == 0 and any_hit:
+        starts = 1  # a closed ring of joined hits: one enclosing obstacle (eq. 6)
+    return mu_area, starts, min_l
+
+
+real_risk_parts = _njit(_real_risk_parts)
+
+
+# ------------------------------------------------------------------ score grid, eq. (8)-(10)
+def _score_grid(scan, goal_bearing, idx, r_lo, r_hi, k0, k1, k2, k3, u0, w_angle, out):
+    """measurement.compute_score_grid's fused form as loops: out float32[layer, part]."""
+    layer, part = out.shape
+    n_l = idx.shape[1]
+    g = goal_bearing * (1.0 / math.pi)
+    for j in range(part):
+        ang = abs((u0[j] - g) % 2.0 - 1.0)  # eq. (10)
+        for i in range(layer):
+            lo, hi = r_lo[i], r_hi[i]
+            min_c = np.inf
+            acc = 0.0
+            for h in range(n_l):
+                c = min(max(float(scan[idx[j, h]]), lo), hi)
+                if c < min_c:
+                    min_c = c
+                acc += c * (k3[i] * c + k2)
+            out[i, j] = k0[i] + k1 * min_c + acc + w_angle * ang
+
+
+score_grid = _njit(_score_grid)
+
+
+# ------------------------------------------------------------------ min-score path, eq. (11)-(12)
+def _min_score_path(s, nb, first, pref, pref_len, tie_tol, cols):
+    """correction.min_score_path's DP and walk as loops; returns the path's total."""
+    layer, part = s.shape
+    g = np.empty((layer, part))
+    for j in range(part):
+        g[layer - 1, j] = s[layer - 1, j]
+    for i in range(layer - 2, -1, -1):  # g[i, j] = s[i, j] + min_{|d| <= m} g[i+1, j+d]
+        for j in range(part):
+            m = np.inf
+            for w in range(nb.shape[1]):
+                v = g[i + 1, nb[j, w]]
+                if v < m:
+                    m = v
+            g[i, j] = s[i, j] + m
+    best = np.inf
+    for j in range(part):
+        if g[0, j] < best:
+            best = g[0, j]
+    best += tie_tol
+    j = first[0]
+    for c in first:
+        if g[0, c] <= best:
+            j = c
+            break
+    cols[0] = j
+    total = s[0, j]
+    for i in range(1, layer):
+        best = np.inf
+        for w in range(pref_len[j]):
+            v = g[i, pref[j, w]]
+            if v < best:
+                best = v
+        best += tie_tol
+        nxt = pref[j, 0]
+        for w in range(pref_len[j]):
+            c = pref[j, w]
+            if g[i, c] <= best:
+                nxt = c
+                break
+        j = nxt
+        cols[i] = j
+        total += s[i, j]
+    return total
+
+
+min_score_path = _njit(_min_score_path)
+
+
+# ------------------------------------------------------------------ risk predictor, Fig. 2
+def conv_relu(h, idx, w, b, out):
+    """One Conv1d + ReLU over positions: out[o, co] = relu(b[co] + sum_{t, ci} h[idx[o, t], ci]
+    w[t * C_in + ci, co]); h float32[L_in (+1 zero row), C_in], out float32[>= L_out, C_out]."""
+    l_out, k = idx.shape
+    c_in, c_out = h.shape[1], w.shape[1]
+    for o in range(l_out):
+        for co in range(c_out):
+            out[o, co] = b[co]
+        for t in range(k):
+            src = idx[o, t]
+            for ci in range(c_in):
+                x = h[src, ci]
+                row = t * c_in + ci
+                for co in range(c_out):
+                    out[o, co] += x * w[row, co]
+        for co in range(c_out):
+            out[o, co] = max(out[o, co], np.float32(0.0))
+
+
+def _predict(scans, feats, inv_l_max, idx1, w1, b1, idx2, w2, b2, gate_w, gate_b, pool,
+             scan_w, scan_b, r1w, r1b, r2w, r2b, fuse_w, fuse_b, head_w, head_b, out):
+    """BatchRiskPredictor.batch as loops, sample by sample (two convolutions, two robot layers):
+    scans float32[B, F, L] metres, feats float32[B, 6] -> out float32[B, 3] in [0, 1].
+    Convolution i reads input positions idx_i[o, t] (padding folded in: circular indices wrap,
+    zero padding points at an extra zero row); weights are [tap * C_in + c, C_out]."""
+    n_b, n_f, n_len = scans.shape
+    l1, k1 = idx1.shape
+    l2, k2 = idx2.shape
+    c1, c2 = w1.shape[1], w2.shape[1]
+    lp = l2 // pool
+    h0 = np.zeros((n_len + 1, n_f), np.float32)  # [position, channel]; last row: zero padding
+    h1 = np.zeros((l1 + 1, c1), np.float32)
+    h2 = np.empty((l2, c2), np.float32)
+    flat = np.empty(lp * c2, np.float32)
+    s = np.empty(scan_b.shape[0], np.float32)
+    r1 = np.empty(r1b.shape[0], np.float32)
+    r2 = np.empty(r2b.shape[0], np.float32)
+    z = np.empty(fuse_b.shape[0], np.float32)
+    gate = np.empty(c2, np.float32)
+    n_s = s.shape[0]
+    for b in range(n_b):
+        for f in range(n_f):
+            for p in range(n_len):
+                h0[p, f] = min(max(scans[b, f, p] * inv_l_max, np.float32(0.0)), np.float32(1.0))
+        conv_relu(h0, idx1, w1, b1, h1)  # conv 1 + ReLU
+        conv_relu(h1, idx2, w2, b2, h2)  # conv 2 + ReLU
+        for o in range(lp * pool):  # attention: h * sigmoid(gate(h)), then the max pool
+            for co in range(c2):
+                gate[co] = gate_b[co]
+            for ci in range(c2):
+                x = h2[o, ci]
+                for co in range(c2):
+                    gate[co] += x * gate_w[ci, co]
+            for co in range(c2):
+                v = h2[o, co] / (np.float32(1.0) + np.exp(-gate[co]))
+                q = (o // pool) * c2 + co
+                if o % pool == 0 or v > flat[q]:
+                    flat[q] = v
+        for j in range(n_s):
+            s[j] = scan_b[j]
+        for i in range(lp * c2):
+            x = flat[i]
+            for j in range(n_s):
+                s[j] += x * scan_w[i, j]
+        for j in range(r1.shape[0]):
+            acc = r1b[j]
+            for i in range(feats.shape[1]):
+                acc += feats[b, i] * r1w[i, j]
+            r1[j] = max(acc, np.float32(0.0))
+        for j in range(r2.shape[0]):
+            r2[j] = r2b[j]
+        for i in range(r1.shape[0]):
+            x = r1[i]
+            for j in range(r2.shape[0]):
+                r2[j] += x * r2w[i, j]
+        for j in range(z.shape[0]):
+            z[j] = fuse_b[j]
+        for i in range(n_s):
+            x = max(s[i], np.float32(0.0))
+            for j in range(z.shape[0]):
+                z[j] += x * fuse_w[i, j]
+        for i in range(r2.shape[0]):
+            x = max(r2[i], np.float32(0.0))
+            for j in range(z.shape[0]):
+                z[j] += x * fuse_w[n_s + i, j]
+        for j in range(out.shape[1]):
+            acc = head_b[j]
+            for i in range(z.shape[0]):
+                acc += max(z[i], np.float32(0.0)) * head_w[i, j]
+            out[b, j] = min(max(acc, np.float32(0.0)), np.float32(1.0))
+
+
+# reassociation and contraction let LLVM vectorise the dot products (4x faster here); no
+# flag that assumes finite values: the inputs are clipped, and NaN must stay NaN
+predict = _njit(_predict, helpers=("conv_relu",), fastmath={"reassoc", "contract", "nsz"})
+
+
+_warm = False
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every kernel on tiny inputs, once per process; returns
+    the seconds taken (0 after the first call). ``ActingParams`` calls it, so a robot's first
+    step is not the slow one (about 6 s to compile on the 2-core dev VM, 0.6 s from the cache)."""
+    global _warm
+    if not ENABLED or _warm:
+        return 0.0
+    _warm = True
+    import time
+
+    t0 = time.perf_counter()
+    scan = np.full(8, 2.0, np.float32)
+    real_risk_parts(scan, 3.5, 1e-3, 0.1, 0.1, 0.1)
+    idx = np.zeros((2, 3), np.int64)
+    vec = np.zeros(2)
+    score_grid(scan, 0.1, idx, vec, vec + 1.0, vec, 0.1, 0.1, vec, vec, 1.0, np.empty((2, 2), np.float32))
+    s = np.zeros((2, 2))
+    nb = np.zeros((2, 1), np.int64)
+    min_score_path(s, nb, np.arange(2), nb, np.ones(2, np.int64), 1e-6, np.empty(2, np.int64))
+    f = np.float32
+    w = np.zeros((2, 2), f)
+    bias = np.zeros(2, f)
+    predict(np.zeros((1, 1, 2), f), np.zeros((1, 2), f), f(1.0), nb, w[:1], bias, nb, w, bias, w, bias, 1,
+            w, bias, w, bias, w, bias, np.zeros((4, 2), f), bias, w, bias, np.empty((1, 2), f))
+    took = time.perf_counter() - t0
+    log.debug("compiled acting kernels ready in %.2f s", took)
+    return took
