@@ -1,15 +1,23 @@
 """Per-step overhead of CRAR's modules on this CPU, in the layout of the paper's Table II.
 
     python bench/bench_overhead.py --steps 2000
+    python bench/bench_overhead.py --steps 2000 --kernels both --rounds 3
 
 The measurement lives in `crar_common.overhead` (also used by `crar reproduce`). Medians; also
-prints RC+RP+RMC per control step (budget 0.3 ms) and DT+PNT (budget 15 ms).
+prints RC+RP+RMC per control step (budget 0.3 ms; issue 13's target 0.15 ms) and DT+PNT (budget
+15 ms). ``--kernels both`` measures the acting columns only, with the NumPy kernels
+(``CRAR_JIT=0``) and the compiled ones (``crar_common/jit.py``) in alternating fresh processes,
+``--rounds`` of each, and prints each mode's median and the ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import statistics
+import subprocess
+import sys
 
 from crar_common.overhead import TABLE_II_COLUMNS, measure_overhead
 
@@ -19,7 +27,17 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--updates", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--kernels", choices=["default", "both"], default="default",
+                    help="both: NumPy against compiled acting kernels, alternating fresh processes")
+    ap.add_argument("--rounds", type=int, default=3, help="processes per kernel mode with --kernels both")
+    ap.add_argument("--acting-json", action="store_true", help=argparse.SUPPRESS)  # one --kernels both round
     args = ap.parse_args()
+    if args.acting_json:
+        print(json.dumps(measure_overhead(args.steps, args.updates, args.threads, learner=False)))
+        return
+    if args.kernels == "both":
+        compare_kernels(args)
+        return
     med = measure_overhead(args.steps, args.updates, args.threads)
     total = sum(med.values())
     print(f"CPU: {os.cpu_count()} cores, torch threads {args.threads}; medians over {args.steps} steps / "
@@ -31,6 +49,28 @@ def main() -> None:
           f"(budget 0.3 ms; paper 3.6 ms on an i7-13620H)")
     print(f"learner update (DT + PNT): {med['DT'] + med['PNT']:.2f} ms (budget 15 ms; paper 96.6 ms with an "
           f"RTX 4060 laptop GPU)")
+
+
+def compare_kernels(args) -> None:
+    cols = ("RC", "RP", "RMC")
+    runs: dict[str, list[dict]] = {"numpy (CRAR_JIT=0)": [], "compiled (numba)": []}
+    for r in range(args.rounds):
+        for mode, flag in zip(runs, ("0", "1"), strict=True):
+            env = dict(os.environ, CRAR_JIT=flag)
+            out = subprocess.run([sys.executable, __file__, "--acting-json", "--steps", str(args.steps),
+                                  "--threads", str(args.threads)], env=env, capture_output=True, text=True,
+                                 check=True)
+            runs[mode].append(json.loads(out.stdout.strip().splitlines()[-1]))
+            print(f"round {r} {mode:<20}" + "".join(f" {k} {runs[mode][-1][k]:.3f}" for k in cols), flush=True)
+    print(f"\nmedians of {args.rounds} processes each, ms per control step ({args.steps} recorded test env 2 frames)")
+    print(f"{'kernels':<22}" + "".join(f"{k:>9}" for k in (*cols, "sum", "AE")))
+    sums = {}
+    for mode, rows in runs.items():
+        med = {k: statistics.median(r[k] for r in rows) for k in (*cols, "AE")}
+        sums[mode] = statistics.median(sum(r[k] for k in cols) for r in rows)
+        print(f"{mode:<22}" + "".join(f"{med[k]:>9.3f}" for k in cols) + f"{sums[mode]:>9.3f}{med['AE']:>9.3f}")
+    a, b = sums.values()
+    print(f"risk modules per control step: {a:.3f} -> {b:.3f} ms ({a / b:.2f}x; issue 13's target 0.15 ms)")
 
 
 if __name__ == "__main__":

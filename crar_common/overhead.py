@@ -34,8 +34,10 @@ def _timed(fn, reps: int) -> float:
     return statistics.median(ts) * 1e3
 
 
-def measure_overhead(steps: int = 2000, updates: int = 50, threads: int | None = None) -> dict[str, float]:
-    """Median milliseconds of each Table II column, measured on this machine."""
+def measure_overhead(steps: int = 2000, updates: int = 50, threads: int | None = None,
+                     learner: bool = True) -> dict[str, float]:
+    """Median milliseconds of each Table II column, measured on this machine (``learner=False``:
+    the acting columns RC, RP, RMC, AE only)."""
     from crar_common.acting.observation import SensorInput
     from crar_common.acting.params import ActingParams
     from crar_common.agent import CRARAgent
@@ -90,6 +92,8 @@ def measure_overhead(steps: int = 2000, updates: int = 50, threads: int | None =
         ae.append(t4 - t3)
     env.close()
     med = {name: statistics.median(x) * 1e3 for name, x in (("RC", rc), ("RP", rp), ("RMC", rmc), ("AE", ae))}
+    if not learner:
+        return med
     buf = ReplayBuffer(4096)
     rng = np.random.default_rng(0)
     n = 4096
