@@ -260,9 +260,9 @@ def _predict(scans, feats, inv_l_max, idx1, w1, b1, idx2, w2, b2, gate_w, gate_b
             out[b, j] = min(max(acc, np.float32(0.0)), np.float32(1.0))
 
 
-# reassociation and contraction let LLVM vectorise the dot products (4x faster here); no
-# flag that assumes finite values: the inputs are clipped, and NaN must stay NaN
-predict = _njit(_predict, helpers=("conv_relu",), fastmath={"reassoc", "contract", "nsz"})
+# strict IEEE order (no fastmath): allowing reassociation, so that LLVM may vectorise the dot
+# products, gained nothing measurable on the session-14 VM (52.5 -> 53.8 us a call)
+predict = _njit(_predict, helpers=("conv_relu",))
 
 
 _warm = False
