@@ -46,7 +46,7 @@ def main() -> None:
     print(f"{'Time/ms':<8}" + "".join(f"{med[k]:>9.3f}" for k in TABLE_II_COLUMNS))
     print(f"{'Rate/%':<8}" + "".join(f"{100 * med[k] / total:>9.2f}" for k in TABLE_II_COLUMNS))
     print(f"risk modules per control step (RC + RP + RMC): {med['RC'] + med['RP'] + med['RMC']:.3f} ms "
-          f"(budget 0.3 ms; paper 3.6 ms on an i7-13620H)")
+          f"(budget 0.3 ms, issue 13's target 0.15 ms; paper 3.6 ms on an i7-13620H)")
     print(f"learner update (DT + PNT): {med['DT'] + med['PNT']:.2f} ms (budget 15 ms; paper 96.6 ms with an "
           f"RTX 4060 laptop GPU)")
 
