@@ -226,3 +226,18 @@ def test_goal_clip_changes_only_a_distance_beyond_the_limit():
         "speed_range": [1.0, 1.0], "start_region": {"x": [2, 2], "y": [2, 2]},
         "goal_region": {"x": [5, 5], "y": [6, 6]}, "min_start_goal": 1.0, "spawn_clearance": 0.1})
     assert longest_start_goal(hall, 5) == pytest.approx(5.0)
+
+
+def test_time_to_quality_curve_and_its_first_checkpoint_at_target():
+    from time_to_quality import curve, format_report
+
+    rows = [{"episode": 50, "wall_s": 600.0, "env_steps": 9000, "sr": 0.7},
+            {"episode": 25, "wall_s": 300.0, "env_steps": 5000, "sr": 0.4},
+            {"episode": 100, "wall_s": 1500.0, "env_steps": 20000, "sr": 0.92},
+            {"episode": 75, "wall_s": 1100.0, "env_steps": 15000, "sr": 0.9}]
+    res = curve(rows, 0.9)
+    assert [r["episode"] for r in res["rows"]] == [25, 50, 75, 100]  # by wall time
+    assert res["first_at_target"]["episode"] == 75  # 0.9 counts as reached: SR >= target
+    assert curve(rows, 0.95)["first_at_target"] is None
+    text = format_report(res)
+    assert "| 75 | 18.3 min | 15,000 | 0.90 |" in text and "episode 75 after 18.3 min" in text
