@@ -50,9 +50,17 @@ class _Kernel:
             for name in self.helpers:  # loop functions it calls: compiled first, under the same name
                 helper = globals()[name]
                 if not isinstance(helper, numba.core.registry.CPUDispatcher):
-                    globals()[name] = numba.njit(cache=True, nogil=True, **self.options)(helper)
-            c = self.compiled = numba.njit(cache=True, nogil=True, **self.options)(self.fn)
+                    globals()[name] = _compile(numba, helper, self.options)
+            c = self.compiled = _compile(numba, self.fn, self.options)
         return c(*args)
+
+
+def _compile(numba, fn, options):
+    try:
+        return numba.njit(cache=True, nogil=True, **options)(fn)
+    except RuntimeError as e:  # no writable cache (a read-only install and home): compile per process
+        log.warning("acting kernel %s compiles without its disk cache: %s", fn.__name__, e)
+        return numba.njit(cache=False, nogil=True, **options)(fn)
 
 
 def _njit(fn, helpers: tuple[str, ...] = (), **options) -> _Kernel:

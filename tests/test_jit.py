@@ -165,3 +165,24 @@ def test_configs_are_dataclasses_for_the_geometry_cache() -> None:
     # the kernels' geometry comes from measurement._geometry's lru_cache keyed by the config
     other = dataclasses.replace(CFG, layer=4)
     assert compute_score_grid(np.full(180, 1.0, np.float32), 0.0, other).shape == (4, CFG.part)
+
+
+def test_a_kernel_without_a_writable_cache_still_compiles(monkeypatch, caplog) -> None:
+    import numba
+
+    real = numba.njit
+
+    def njit(*args, cache=False, **kw):
+        if cache:  # what numba raises when neither the package nor the user cache is writable
+            raise RuntimeError("cannot cache function 'f': no locator available for file 'f.py'")
+        return real(*args, cache=cache, **kw)
+
+    monkeypatch.setattr(numba, "njit", njit)
+
+    def add_one(x):
+        return x + 1.0
+
+    k = jit._Kernel(add_one)
+    with caplog.at_level("WARNING", logger="crar_common.jit"):
+        assert k(1.5) == 2.5
+    assert "without its disk cache" in caplog.text
