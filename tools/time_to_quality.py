@@ -1,7 +1,7 @@
 """Time to quality (issue 13): test env 1 SR of a training run's checkpoints against wall time.
 
-    python tools/time_to_quality.py --checkpoints runs/main-ckpts --out docs/results-data/main-job/quality.json
-    python tools/time_to_quality.py --report docs/results-data/main-job/quality.json
+    python tools/time_to_quality.py --checkpoints runs/main-ckpts --out docs/results-data/mainjob-session14/quality.json
+    python tools/time_to_quality.py --report docs/results-data/mainjob-session14/quality.json [--plot quality.png]
 
 A run keeps only its newest checkpoints (``TrainConfig.keep_last``), so copy each one out while
 it trains (``--checkpoints`` is a folder of ``ckpt-<episode>`` directories). Every checkpoint is
@@ -42,6 +42,26 @@ def format_report(res: dict) -> str:
     return "\n".join(lines)
 
 
+def plot(res: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = res["rows"]
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot([r["wall_s"] / 60 for r in rows], [r["sr"] for r in rows], "o-", label="checkpoint, 100 test episodes")
+    ax.axhline(res["target"], color="grey", ls="--", label=f"target SR {res['target']}")
+    ax.set_xlabel("training wall time (min)")
+    ax.set_ylabel("test env 1 SR")
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoints", type=Path, help="folder of ckpt-<episode> directories")
@@ -51,9 +71,14 @@ def main() -> None:
     ap.add_argument("--target", type=float, default=0.9)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--report", type=Path, help="print the table of an --out file and stop")
+    ap.add_argument("--plot", type=Path, help="with --report: also draw the curve to this PNG")
+    ap.add_argument("--title", default="time to quality: test env 1 SR of the checkpoints")
     a = ap.parse_args()
     if a.report:
-        print(format_report(json.loads(a.report.read_text())))
+        res = json.loads(a.report.read_text())
+        print(format_report(res))
+        if a.plot:
+            plot(res, a.plot, a.title)
         return
     if a.checkpoints is None or a.out is None:
         ap.error("--checkpoints and --out are needed (or --report)")
