@@ -202,8 +202,8 @@ def _predict(scans, feats, inv_l_max, idx1, w1, b1, idx2, w2, b2, gate_w, gate_b
     Convolution i reads input positions idx_i[o, t] (padding folded in: circular indices wrap,
     zero padding points at an extra zero row); weights are [tap * C_in + c, C_out]."""
     n_b, n_f, n_len = scans.shape
-    l1, k1 = idx1.shape
-    l2, k2 = idx2.shape
+    l1 = idx1.shape[0]
+    l2 = idx2.shape[0]
     c1, c2 = w1.shape[1], w2.shape[1]
     lp = l2 // pool
     h0 = np.zeros((n_len + 1, n_f), np.float32)  # [position, channel]; last row: zero padding
