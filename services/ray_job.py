@@ -106,6 +106,14 @@ def main(argv: list[str] | None = None) -> int:
             Thread(target=lambda: (stop.wait(max(0.0, until - time.time())), stop.set()), daemon=True).start()
             return {"evaluations": worker.run(stop), "last": worker.last}
 
+    # compile the acting kernels once, here, into the working dir's on-disk cache: the workers on
+    # this node share that dir and load them (0.6 s) instead of each compiling them (6 s on 2 cores
+    # each, all at once, which ate the start of a short job); workers on other nodes compile their own
+    from crar_common import jit
+
+    took = jit.warm_up()
+    if took:
+        log.info("acting kernels ready in %.1f s (the workers on this node load them from the cache)", took)
     need = args.learner_cpus + args.actors + (args.evaluator_cpus if args.evaluator else 0.0)
     have = ray.cluster_resources().get("CPU", 0.0)
     if need > have:

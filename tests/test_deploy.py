@@ -259,9 +259,13 @@ def test_ray_job_submit_runs_actors_and_learner(ray_head, redis_server, tmp_path
                             "CRAR_CONFIG_FILE": str(cfg_file), "CRAR_EVAL_EVERY": "2", "CRAR_TORCH_THREADS": "1"}}
     out = subprocess.run([ray_bin, "job", "submit", "--address", address, "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime), "--", "python", "-m", "services.ray_job",
-                          "--actors", "2", "--duration", "30"],
+                          "--actors", "2", "--duration", "40"],
                          env=env, capture_output=True, text=True, timeout=400, cwd=ROOT)
     assert out.returncode == 0 and "succeeded" in out.stdout + out.stderr, out.stdout[-3000:] + out.stderr[-3000:]
+    from crar_common import jit
+
+    # the job compiled the acting kernels once, before its workers started (they load them from the cache)
+    assert not jit.ENABLED or "acting kernels ready in" in out.stdout + out.stderr
     client = redis.Redis.from_url(redis_server.url)
     assert client.xlen("crar:ray:replay") > 0
     assert int(client.hget("crar:ray:weights", "version")) >= 1
@@ -276,11 +280,11 @@ def test_ray_job_submit_runs_actors_and_learner(ray_head, redis_server, tmp_path
     # actor that never gets a CPU is killed --grace s after the end instead of holding the job forever
     out = subprocess.run([ray_bin, "job", "submit", "--address", address, "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime), "--", "python", "-m", "services.ray_job",
-                          "--actors", "4", "--no-evaluator", "--duration", "10", "--grace", "5"],
+                          "--actors", "4", "--no-evaluator", "--duration", "10", "--grace", "20"],
                          env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
     text = out.stdout + out.stderr
     assert out.returncode == 0 and "succeeded" in text, text[-3000:]
-    assert "asks for 5 CPUs" in text and "1 actor(s) not done 5 s after the end" in text, text[-3000:]
+    assert "asks for 5 CPUs" in text and "1 actor(s) not done 20 s after the end" in text, text[-3000:]
     summary = json.loads(next(x for x in out.stdout.splitlines() if x.startswith('{"actors"')))
     assert len(summary["actors"]) == 3 and summary["unscheduled_actors"] == 1 and summary["evaluator"] is None
     assert summary["learner"]["received"] > 0
