@@ -32,6 +32,9 @@ setup() {
     # project's CI machines pip finds the CPU wheel on local disk, so no index is needed.)
     quiet_pip .venv/bin/python -m pip install -q torch==2.13.0 ${CRAR_TORCH_INDEX:+--index-url "$CRAR_TORCH_INDEX"}
     quiet_pip .venv/bin/python -m pip install -q -e '.[dev,services,ray,onnx]'
+    # compile the acting kernels (numba, about 6 s) into their on-disk cache now, so that the first
+    # processes (a test's actors, a cluster's workers) load them instead of all compiling at once
+    .venv/bin/python -c 'from crar_common import jit; print(f"run.sh: acting kernels compiled in {jit.warm_up():.1f} s")' >&2
     echo "$want" > "$stamp"
   fi
 }
