@@ -186,3 +186,53 @@ def test_a_kernel_without_a_writable_cache_still_compiles(monkeypatch, caplog) -
     with caplog.at_level("WARNING", logger="crar_common.jit"):
         assert k(1.5) == 2.5
     assert "without its disk cache" in caplog.text
+
+
+def test_observe_kernel_equals_the_numpy_steps_bit_for_bit() -> None:
+    """jit.observe (through acting.core._observe_compiled) against clip_scan, build_observations,
+    robot_features and compute_real_risk_norm, robot by robot: raw scans below l_min, above l_max,
+    inf; bearings beyond +-pi; speeds beyond the limits; a batch of 7 and a batch of 1."""
+    from crar_common.acting.core import _observe_compiled
+    from crar_common.acting.observation import (
+        SensorInput,
+        build_observations,
+        clip_scan,
+        robot_features,
+    )
+    from crar_common.risk.real_risk import compute_real_risk_norm
+    from crar_common.run_config import make_config
+
+    cfg = make_config("crar")
+    robot = cfg.env.robot
+    rng = np.random.default_rng(5)
+    raw = np.stack([s + rng.normal(0, 0.2, s.shape).astype(np.float32) for s in scans(7, seed=3)])
+    raw[0, :5] = [0.0, -1.0, 0.05, np.inf, 9.0]
+    raw[1, 7] = raw[1].min() - 0.01  # a unique nearest beam
+    raw[2, :] = raw[2, 40]  # ties: argmin takes the first
+    inputs = [SensorInput(raw[i], float(rng.uniform(0, 20)), float(rng.uniform(-12, 12)), float(rng.uniform(-1, 2)),
+                          float(rng.uniform(-3, 3))) for i in range(7)]
+    inputs[3] = SensorInput(raw[3], 0.0, math.pi, 0.0, 0.0)  # phi = pi wraps to -pi
+    inputs[4] = SensorInput(raw[4], 100.0, -math.pi, robot.v_max, -robot.omega_max)
+
+    class P:  # the two fields _observe_compiled reads
+        pass
+
+    params = P()
+    params.cfg, params.rho_max = cfg, 7.5
+    for batch in ([1], list(range(7))):
+        got_scans, got_obs, got_feats, got_risk = _observe_compiled(params, raw[batch], [inputs[i] for i in batch])
+        want_scans = clip_scan(raw[batch], robot)
+        want_obs = build_observations(want_scans, [inputs[i].rho for i in batch], [inputs[i].phi for i in batch],
+                                      [inputs[i].v for i in batch], [inputs[i].omega for i in batch], robot, 7.5)
+        np.testing.assert_array_equal(got_scans, want_scans)
+        assert got_obs.tobytes() == want_obs.tobytes()  # bit for bit, the zero risk slot too
+        for k in range(len(batch)):
+            assert got_feats[k].tobytes() == robot_features(want_obs[k], want_scans[k], robot.l_max).tobytes()
+            assert got_risk[k] == compute_real_risk_norm(want_scans[k], cfg.risk)
+    # by hand: robot 3 (rho 0, phi = pi, standing) -> rho' 0, phi' -1, v' 0, omega' 0, risk' 0;
+    # robot 4 (rho 100, phi -pi, full speed ahead, full turn right) -> 1, -1, 1, -1
+    assert got_obs[3, -5:].tolist() == [0.0, -1.0, 0.0, 0.0, 0.0]
+    assert got_obs[4, -5:].tolist() == [1.0, -1.0, 1.0, -1.0, 0.0]
+    assert got_scans[0, :5].tolist() == [np.float32(robot.l_min)] * 3 + [robot.l_max] * 2
+    assert got_feats[2, 4] == np.float32(got_scans[2, 0] / robot.l_max) and got_feats[2, 5] == 0.0  # beam 0: ahead
+    assert 0.0 < got_risk[0] <= 1.0

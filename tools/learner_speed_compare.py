@@ -7,7 +7,8 @@
 "before" is the learner as it was: fp32 networks, Adam foreach, one predictor step per update
 (``TD3Config.bf16 = False``, ``PredictorConfig.update_every = 1``); "now" is the default config
 (bf16, fused Adam, a predictor step every update); "pred4" adds a predictor step every 4th update
-only. The k_eta gate is the default one, so a pair run with one version of the code differs in
+only (bf16 forced on, as the first pair ran); "pred2" is the default config with a predictor step
+every 2nd update (session 15's pair, seed 3). The k_eta gate is the default one, so a pair run with one version of the code differs in
 the learner only (``--first-pair-gate``: cumulative, [k_eta] 17, as the first pair ran).
 Both are CRAR through the local wiring (the engine's ActorWorker + LearnerService), the same seed,
 so they see the same training episodes. Runs checkpoint every 25 episodes, keep every
@@ -35,6 +36,8 @@ def config(which: str, seed: int, episodes: int, gate_as_first_pair: bool = Fals
         td3, pred = dataclasses.replace(td3, bf16=False), dataclasses.replace(pred, update_every=1)
     elif which == "pred4":  # every lever: bf16, fused Adam and a predictor step every 4th update
         td3, pred = dataclasses.replace(td3, bf16=True), dataclasses.replace(pred, update_every=4)
+    elif which == "pred2":  # the default config but a predictor step every 2nd update
+        pred = dataclasses.replace(pred, update_every=2)
     if gate_as_first_pair:  # the k_eta gate of the first pair's runs (docs/DECISIONS.md)
         cfg = dataclasses.replace(cfg, risk=dataclasses.replace(cfg.risk, k_eta_mode="cumulative", k_eta_max=17))
     return dataclasses.replace(cfg, td3=td3, predictor=pred)
@@ -120,7 +123,7 @@ def report(out: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=["train", "eval", "report"])
-    ap.add_argument("--which", nargs="+", choices=["before", "now", "pred4"], default=["before", "now"])
+    ap.add_argument("--which", nargs="+", choices=["before", "now", "pred2", "pred4"], default=["before", "now"])
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--every", type=int, default=50)

@@ -21,9 +21,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from crar_common import jit
 from crar_common.acting.observation import (
+    N_FEATS,
+    OMEGA,
+    PHI,
+    RHO,
     RISK,
     SensorInput,
+    V,
+    beam_bearings,
     build_observations,
     clip_scan,
     robot_features,
@@ -31,7 +38,11 @@ from crar_common.acting.observation import (
 from crar_common.acting.params import ActingParams
 from crar_common.agents.policy import to_norm_action
 from crar_common.risk.gate import GateResult, RiskCorrector, risk_penalty, state_risk
-from crar_common.risk.real_risk import compute_real_risk_norm
+from crar_common.risk.real_risk import (
+    compute_real_risk_norm,
+    real_risk_norm_from_parts,
+    scan_constant,
+)
 
 N_FRAMES = 3  # the predictor's scan stack: t-2, t-1, t (Sec. IV-A)
 _NO_TRUST = (False, False, False)
@@ -111,30 +122,63 @@ def observe_batch(params: ActingParams, states: Sequence[RobotState],
     """Build s_t for each robot from its raw data and push its scan onto its stack."""
     cfg, robot = params.cfg, params.cfg.env.robot
     n = len(inputs)
-    scans = clip_scan(np.stack([np.asarray(x.scan, np.float32) for x in inputs]) if n > 1
-                      else np.asarray(inputs[0].scan, np.float32)[None], robot)
-    obs = build_observations(scans, [x.rho for x in inputs], [x.phi for x in inputs], [x.v for x in inputs],
-                             [x.omega for x in inputs], robot, params.rho_max)
+    raw = (np.stack([np.asarray(x.scan, np.float32) for x in inputs]) if n > 1
+           else np.asarray(inputs[0].scan, np.float32)[None])
+    if jit.ENABLED and raw.ndim == 2 and raw.shape[1] == robot.n_beams:  # one compiled pass, same values
+        scans, obs, feats_arr, risks = _observe_compiled(params, raw, inputs)
+        feats = list(feats_arr)
+    else:
+        scans = clip_scan(raw, robot)
+        obs = build_observations(scans, [x.rho for x in inputs], [x.phi for x in inputs], [x.v for x in inputs],
+                                 [x.omega for x in inputs], robot, params.rho_max)
+        feats = [robot_features(obs[i], scans[i], robot.l_max) for i in range(n)]
+        feats_arr = feats[0][None] if n == 1 else np.stack(feats)
+        risks = [compute_real_risk_norm(scans[i], cfg.risk) for i in range(n)]  # eq. (5)-(7)
     stacked = np.empty((n, N_FRAMES, scans.shape[1]), np.float32)  # [robot, t-2..t, beam]
     for i, st in enumerate(states):
         frames = (*(st.scans if st.scans else (scans[i], scans[i])), scans[i])[-N_FRAMES:]
         for k, frame in enumerate(frames):  # the first frame of an episode fills t-2 and t-1
             stacked[i, k] = frame
     stacks = list(stacked)
-    feats = [robot_features(obs[i], scans[i], robot.l_max) for i in range(n)]
     if params.use_predictor:
-        predicted = params.predictor.batch(stacked, feats[0][None] if n == 1 else np.stack(feats))
+        predicted = params.predictor.batch(stacked, feats_arr)
     else:
         predicted = np.zeros((n, 3), np.float32)
     trusted = _trusted(params)
     out, new = [], []
     for i, (st, x) in enumerate(zip(states, inputs, strict=True)):
-        risk_now = compute_real_risk_norm(scans[i], cfg.risk)
+        risk_now = risks[i]
         obs[i, RISK] = state_risk(risk_now, predicted[i], trusted, cfg.variant.state_risk)  # eq. (25)
         out.append(Observation(obs[i], scans[i], stacks[i], feats[i], float(risk_now), predicted[i],
                                float(x.phi)))
         new.append(replace(st, scans=tuple(stacks[i])))
     return out, new
+
+
+_SLOTS: dict[int, np.ndarray] = {}
+
+
+def _observe_compiled(params: ActingParams, raw: np.ndarray,
+                      inputs: Sequence[SensorInput]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float]]:
+    """clip_scan, build_observations, robot_features and the real risk of every robot in one
+    compiled pass (``jit.observe``; the same values as the NumPy path, tests/test_jit.py)."""
+    cfg, robot = params.cfg, params.cfg.env.robot
+    n, n_l = raw.shape
+    slots = _SLOTS.get(robot.obs_dim)
+    if slots is None:
+        slots = _SLOTS[robot.obs_dim] = np.array([robot.obs_dim + k for k in (RHO, PHI, V, OMEGA)], np.int64)
+    scalars = np.array([(x.rho, x.phi, x.v, x.omega) for x in inputs], np.float64)
+    scans = np.empty((n, n_l), np.float32)
+    obs = np.empty((n, robot.obs_dim), np.float32)
+    feats = np.empty((n, N_FEATS), np.float32)
+    parts = np.empty((n, 3))
+    rc = cfg.risk
+    jit.observe(np.ascontiguousarray(raw), float(robot.l_min), float(robot.l_max), robot.n_alpha, scalars,
+                float(params.rho_max), float(robot.v_max), float(robot.omega_max), slots, beam_bearings(n_l),
+                float(rc.l_max), float(rc.hit_eps), scan_constant(n_l), float(rc.range_jump_abs),
+                float(rc.breakpoint_rel), scans, obs, feats, parts)
+    risks = [real_risk_norm_from_parts(float(p[0]), int(p[1]), float(p[2]), rc) for p in parts]  # eq. (5)-(7)
+    return scans, obs, feats, risks
 
 
 def decide_batch(params: ActingParams, states: Sequence[RobotState], observations: Sequence[Observation], *,

@@ -115,10 +115,14 @@ def robot_features(obs: np.ndarray, scan: np.ndarray, l_max: float) -> np.ndarra
     """The six features of the predictor's robot branch (Sec. IV-A), float32[6], from an
     observation and its raw scan: v', omega', rho', phi', nearest range / l_max, bearing of the
     nearest beam / pi (+ = counter-clockwise)."""
-    n = len(scan)
+    k = int(np.argmin(scan))
+    return np.array([obs[V], obs[OMEGA], obs[RHO], obs[PHI], scan[k] / l_max, beam_bearings(len(scan))[k] / math.pi],
+                    dtype=np.float32)
+
+
+def beam_bearings(n: int) -> np.ndarray:
+    """float64[n]: the bearing of each beam in [-pi, pi) rad (beam k at +k * 2 pi / n)."""
     if n not in _BEAM_BEARINGS:
         ang = np.arange(n) * (2.0 * math.pi / n)
         _BEAM_BEARINGS[n] = (ang + math.pi) % (2.0 * math.pi) - math.pi
-    k = int(np.argmin(scan))
-    return np.array([obs[V], obs[OMEGA], obs[RHO], obs[PHI], scan[k] / l_max, _BEAM_BEARINGS[n][k] / math.pi],
-                    dtype=np.float32)
+    return _BEAM_BEARINGS[n]

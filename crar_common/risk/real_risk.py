@@ -119,8 +119,18 @@ def _parts(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float]:
     return mu_area, int(n_obst), min_l
 
 
+def scan_constant(n_beams: int) -> float:
+    """2 (1 - cos dphi) of the obstacle count's law of cosines (eq. 6), for a compiled kernel."""
+    return _scan_consts(n_beams)[1]
+
+
 def _terms(scan: np.ndarray, cfg: RiskConfig) -> tuple[float, int, float, float, float, float, float]:
-    mu_area, n_obst, min_l = _parts(scan, cfg)  # eq. (5)'s mu_area, eq. (6)'s n_obst, min(l)
+    return _terms_from_parts(*_parts(scan, cfg), cfg)
+
+
+def _terms_from_parts(mu_area: float, n_obst: int, min_l: float,
+                      cfg: RiskConfig) -> tuple[float, int, float, float, float, float, float]:
+    # (mu_area, n_obst, min_l): eq. (5)'s mu_area, eq. (6)'s n_obst, min(l)
     # eq. (6): n_o = k_num * (n_obst - 1), n_obst clipped to [1, n_obst_max]
     n_c = min(max(n_obst, 1), cfg.n_obst_max)
     k_num = k_num_rule(n_c, cfg)
@@ -151,3 +161,9 @@ def compute_real_risk(scan: np.ndarray, cfg: RiskConfig) -> float:
 def compute_real_risk_norm(scan: np.ndarray, cfg: RiskConfig) -> float:
     """risk^real / risk_max in [0, 1]: the normalisation of eq. (25)."""
     return compute_real_risk(scan, cfg) / cfg.risk_max
+
+
+def real_risk_norm_from_parts(mu_area: float, n_obst: int, min_l: float, cfg: RiskConfig) -> float:
+    """compute_real_risk_norm from eq. (5)-(7)'s scan parts (those of ``jit.observe``)."""
+    _, _, _, n_o, _, _, l_leng = _terms_from_parts(mu_area, n_obst, min_l, cfg)
+    return min(max(mu_area + l_leng + n_o, 0.0), cfg.risk_max) / cfg.risk_max  # eq. (5), (25)
