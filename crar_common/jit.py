@@ -1,7 +1,8 @@
 """Compiled acting kernels (issue 13: "the risk modules per control step: at most 0.15 ms").
 
-One control step of CRAR runs the real risk (eq. 5-7), the risk predictor's forward (Fig. 2),
-the score grid (eq. 8-10) and the minimum-score path (eq. 11-12) on one robot's data: arrays of
+One control step of CRAR builds the observation (eq. 3, 20-24) and the predictor's robot features,
+runs the real risk (eq. 5-7), the risk predictor's forward (Fig. 2), the score grid (eq. 8-10)
+and the minimum-score path (eq. 11-12) on one robot's data: arrays of
 3-900 numbers, for which NumPy's per-call cost (about 2-5 us a call, some 150 calls) is most of
 the time. These are the same computations as plain loops, compiled by numba (LLVM) once per
 machine and cached beside this file (``cache=True``; a process that finds the cache loads it in
