@@ -58,8 +58,8 @@ class _Kernel:
 
 def _compile(numba, fn, options):
     # error_model "numpy": a float division by zero gives inf / nan as the NumPy references do,
-    # instead of a check per division that raises (and keeps LLVM from vectorising a loop); the
-    # predictor's forward is 15 % faster for it, its values bit for bit the same
+    # instead of a check per division that raises; the predictor's forward was 57 -> 49 us a call
+    # for it (session 15, a busy VM), its values bit for bit the same
     options = {"error_model": "numpy", **options}
     try:
         return numba.njit(cache=True, nogil=True, **options)(fn)
