@@ -134,9 +134,9 @@ SECTIONS = ("env", "risk", "td3", "predictor", "train")  # what a settings file 
 # Named starting points of a run's config, as nested overrides of the dataclass defaults:
 # - "paper": the faithful reading (the fixed training hall, goals scaled by its 72.1 m diagonal,
 #   validation on test env 1); the record of docs/results-paper.md.
-# - "general": what `./run.sh train` trains (the shipped models are still the paper profile's):
-#   a new generated factory world
-#   every episode (crar_common.scenes.families), the goal distance seen up to a 10 m horizon
+# - "general": what `./run.sh train` trains and what the shipped `models/crar` and `models/td3`
+#   were trained under (the paper profile's shipped models are in `models/paper/`): a new generated
+#   factory world every episode (crar_common.scenes.families), the goal distance seen up to a 10 m horizon
 #   (rho' = min(rho, 10 m) / 10 m, eq. 22 with rho_max = 10 m: every distance a robot may be
 #   given lies in the trained range), and checkpoints selected on 100 held-out validation worlds
 #   (standard error <= 0.03 at SR >= 0.9), never on a test scene. docs/DECISIONS.md says why.
@@ -156,6 +156,18 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     },
 }
 DEFAULT_PROFILE = "general"
+
+
+def profile_of(config: Mapping[str, Any]) -> str | None:
+    """The profile whose training worlds a stored config (a meta.json's or config.json's
+    ``config``) trains on: ``paper`` for the fixed training hall, ``general`` for generated worlds;
+    None for any other training scene. The worlds tell the profiles apart; budget settings such as
+    the UTD may be set otherwise in either."""
+    scene = (config.get("train") or {}).get("scene", TrainConfig.scene)
+    for name, over in PROFILES.items():
+        if over.get("train", {}).get("scene", TrainConfig.scene) == scene:
+            return name
+    return None
 
 
 def profile_overrides(profile: str) -> dict[str, dict[str, Any]]:

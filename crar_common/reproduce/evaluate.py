@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from crar_common import checkpoint as ckpt
 from crar_common.evaluation import evaluate, make_policy, write_results
-from crar_common.reproduce.profiles import Profile
+from crar_common.reproduce.profiles import PAPER_MODELS, Profile
 from crar_common.reproduce.train import run_dir
 
 log = logging.getLogger(__name__)
@@ -152,8 +152,8 @@ def result_labels(profile: Profile) -> list[tuple[str, str]]:
     return [(ORCA, ORCA)] + [(label, m) for label, m, _, _ in _run_labels(profile)]
 
 
-def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: Path = Path("models")) -> str:
-    """The checkpoint to drive for a figure: the run's own, else the exported copy in `models/`
+def figure_policy(out: Path, profile: Profile, method: str, seed: int, models: Path = PAPER_MODELS) -> str:
+    """The checkpoint to drive for a figure: the run's own, else the exported copy in `models/paper/`
     (an archive of a reproduction keeps no checkpoints), checked to be the same weights."""
     try:
         return str(run_checkpoint(out, profile, method, seed))

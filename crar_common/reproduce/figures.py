@@ -15,7 +15,7 @@ from crar_common.env.nav_env import NavEnv
 from crar_common.evaluation import make_policy, run_episode
 from crar_common.render import draw_scene
 from crar_common.reproduce.evaluate import ORCA, figure_policy  # noqa: E402
-from crar_common.reproduce.profiles import Profile  # noqa: E402
+from crar_common.reproduce.profiles import PAPER_MODELS, Profile  # noqa: E402
 from crar_common.reproduce.train import run_dir, shown_seed, validations  # noqa: E402
 from crar_common.risk_map import render_risk_map
 from crar_common.scenes import episode_seed, load_scene
@@ -70,7 +70,7 @@ def figure6(out: Path, profile: Profile, dest: Path, window: int = 20) -> Path:
     return _save(fig, dest)
 
 
-def figure7(out: Path, profile: Profile, dest: Path, models: Path = Path("models")) -> Path:
+def figure7(out: Path, profile: Profile, dest: Path, models: Path = PAPER_MODELS) -> Path:
     """Trajectories of every method (seed 0 run) and ORCA in one episode of a 10-pedestrian scene."""
 
     scene = load_scene(profile.trajectory_scene)
@@ -123,7 +123,7 @@ def figure8(results: dict[tuple[str, str], dict], profile: Profile, dest: Path, 
     return _save(fig, dest)
 
 
-def figure4(out: Path, profile: Profile, dest: Path, models: Path = Path("models")) -> Path:
+def figure4(out: Path, profile: Profile, dest: Path, models: Path = PAPER_MODELS) -> Path:
     """Risk heatmap with the corrected path, driven by the seed-0 CRAR policy in test env 2."""
 
     policy = figure_policy(out, profile, "crar", shown_seed(out, profile, "crar"), models)

@@ -36,17 +36,20 @@ from crar_common.reproduce.evaluate import (
     run_checkpoint,
 )
 from crar_common.reproduce.figures import figure4, figure6, figure7, figure8, figure_walltime
-from crar_common.reproduce.profiles import Profile
+from crar_common.reproduce.profiles import PAPER_MODELS, Profile
 from crar_common.reproduce.report import _git_commit, training_wall_s, write_report
 from crar_common.reproduce.train import (
     is_done,
     run_config,
     run_dir,
+    run_validations,
+    score_of,
     shown_seed,
     train_all,
     validation_score,
     validations,
 )
+from crar_common.run_config import CRARConfig, profile_of
 from crar_common.training.dirlock import DirLock
 
 log = logging.getLogger(__name__)
@@ -97,27 +100,64 @@ def model_card(profile: Profile, out: Path, method: str, seed: int, source: Path
             "seeds_trained": list(profile.seeds[method]), "chosen_by": profile.shown, "commit": _git_commit()}
 
 
-def card_md(card: dict) -> str:
+def card_md(card: dict, where: str | None = None) -> str:
+    """A model card (`model_card`, `run_card`) as MODEL.md; `where` is the model's path for the
+    "Use:" line (default `models/<name>`)."""
     v, t = card["validation"], card["test"]
+    where = where or f"models/{card['name']}"
+    chosen = {"validation": "the best validation score", "only": "its only trained seed"}.get(card["chosen_by"],
+                                                                                              "its first seed")
+    n = t["episodes"]
+    per_scene = isinstance(n, dict)  # test rows of different episode counts (a held-out family and the scenes)
+    if card.get("checkpoint_episode") is not None:
+        ckpt_at = f" (episode {card['checkpoint_episode']})"
+    else:
+        ckpt_at = ""
     lines = [f"# Model `{card['method']}` (seed {card['seed']})", "",
              f"- method **{card['method']}**, training seed {card['seed']} of {card['seeds_trained']} "
-             f"(chosen by {'the best validation score' if card['chosen_by'] == 'validation' else 'its first seed'}; "
-             "never on the test seeds)",
+             f"(chosen by {chosen}; never on the test seeds)",
              f"- {card['episodes']} training episodes, {card['env_steps']:,} env steps, {card['updates']:,} learner "
              "updates, " + (f"{card['training_wall_s'] / 3600:.2f} h of training wall time"
                             if card.get("training_wall_s") else "training wall time not recorded"),
-             f"- checkpoint: `{card['checkpoint']}` of the run ({card['source']}), profile `{card['profile']}`",
+             f"- checkpoint: `{card['checkpoint']}`{ckpt_at} of the run ({card['source']}), profile `{card['profile']}`",
              "- validation: " + (f"best SR {v['best_sr']:.2f}, mean SR {v['mean_sr']:.2f} over {v['evaluations']} "
-                                 f"validations on {v['scene']}" if v["evaluations"] else "none"),
+                                 f"validations on {v['scene']}" if v["evaluations"] else "none")
+             + (f" ({v['episodes']} episodes each)" if v.get("episodes") and v["evaluations"] else ""),
              f"- commit {card['commit']}", "",
-             f"Test rows ({t['episodes']} episodes per scene, test seed {t['seed']}):"
+             (f"Test rows (test seed {t['seed']}):" if per_scene else
+              f"Test rows ({n} episodes per scene, test seed {t['seed']}):")
              + (f" {card['note']}" if card.get("note") else ""), "",
-             "| scene | " + " | ".join(TABLE_COLUMNS) + " |", "|---|" + "---|" * len(TABLE_COLUMNS)]
+             "| scene | " + ("episodes | " if per_scene else "") + " | ".join(TABLE_COLUMNS) + " |",
+             "|---|" + "---|" * (len(TABLE_COLUMNS) + per_scene)]
     for sc, row in t["rows"].items():
-        lines.append(f"| {sc} | " + " | ".join(f"{row[c]:.2f}" for c in TABLE_COLUMNS) + " |")
-    lines += ["", f"Use: `crar eval --policy models/{card['name']} --scene test1`, or serve it with the API "
-                  f"(`CRAR_CHECKPOINT=models/{card['name']}`)."]
+        lines.append(f"| {sc} | " + (f"{n[sc]} | " if per_scene else "")
+                     + " | ".join(f"{row[c]:.2f}" for c in TABLE_COLUMNS) + " |")
+    lines += ["", f"Use: `crar eval --policy {where} --scene test1`, or serve it with the API "
+                  f"(`CRAR_CHECKPOINT={where}`)."]
     return "\n".join(lines) + "\n"
+
+
+def _shown_path(path: Path) -> str:
+    """`path` as a card shows it: relative to the working directory where it lies under it."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def _write_model(dest: Path, name: str, src: Path, meta: dict) -> Path:
+    """`dest/name`: the weights of checkpoint `src` with `meta` (its card included) and MODEL.md.
+    Refuses to replace a model of another profile (a paper-profile export over `models/crar`)."""
+    old = dest / name / "meta.json"
+    if old.exists():
+        was = profile_of(json.loads(old.read_text()).get("config") or {})
+        now = profile_of(meta.get("config") or {})
+        if was != now:
+            raise ValueError(f"{dest / name} holds a {was}-profile model; not replaced by a {now}-profile one "
+                             f"(export it elsewhere{', e.g. models/paper' if now == 'paper' else ''})")
+    path = ckpt.write_checkpoint(dest, name, ckpt.load_weights(src), meta)
+    (path / "MODEL.md").write_text(card_md(meta["card"], _shown_path(path)))
+    return path
 
 
 def export_models(profile: Profile, out: Path, dest: Path, methods: tuple[str, ...]) -> list[Path]:
@@ -135,10 +175,79 @@ def export_models(profile: Profile, out: Path, dest: Path, methods: tuple[str, .
         meta = {k: v for k, v in meta.items() if k not in ("files", "schema", "written_at")}
         meta["exported_from"] = f"{src} ({profile.name} profile, {profile.checkpoint} checkpoint)"
         meta["card"] = {**model_card(profile, out, m, seed, src), "name": name}
-        path = ckpt.write_checkpoint(dest, name, ckpt.load_weights(src), meta)
-        (path / "MODEL.md").write_text(card_md(meta["card"]))
-        written.append(path)
+        written.append(_write_model(dest, name, src, meta))
     return written
+
+
+def run_card(run: Path, checkpoint: Path, evals: dict[str, Path], others: tuple[Path, ...] = (),
+             note: str = "") -> dict:
+    """`model_card` for one run of `crar train` (any run directory with config.json and
+    metrics.jsonl, e.g. an archived one) and one of its checkpoints: method, seed and profile
+    from the run's config; episodes, env steps, updates and wall time from its last episode
+    record; its validations; test rows read from the `crar eval` JSONs in `evals` (scene -> file,
+    each row with its own episode count). `others`: the other seeds' runs of the same method and
+    profile; the run must have the best validation score among them (best SR, then mean SR, then
+    the lowest seed), which is what picks a shipped seed."""
+    cfg = json.loads((run / "config.json").read_text())
+    method, seed = cfg["variant"]["name"], int(cfg["train"]["seed"])
+    profile = profile_of(cfg)
+    meta = ckpt.read_meta(checkpoint)
+    if meta.get("config_hash") != CRARConfig.from_dict(cfg).hash:
+        raise ValueError(f"{checkpoint} is not a checkpoint of the run in {run} (config hash)")
+    candidates = {seed: run_validations(run)}
+    for o in others:
+        oc = json.loads((o / "config.json").read_text())
+        if (oc["variant"]["name"], profile_of(oc)) != (method, profile):
+            raise ValueError(f"{o} is a {oc['variant']['name']} run of the {profile_of(oc)} profile, "
+                             f"not {method} of {profile}")
+        if int(oc["train"]["seed"]) in candidates:
+            raise ValueError(f"{o}: seed {oc['train']['seed']} twice")
+        candidates[int(oc["train"]["seed"])] = run_validations(o)
+    pick = max(candidates, key=lambda s: (*score_of(candidates[s]), -s))
+    if pick != seed:
+        raise ValueError(f"seed {pick} has the best validation score ({score_of(candidates[pick])[0]:.2f}), "
+                         f"not seed {seed} ({score_of(candidates[seed])[0]:.2f})")
+    vals = candidates[seed]
+    best_sr, mean_sr = score_of(vals)
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    last = next(r for r in reversed(records) if "episode" in r and "env_steps" in r)
+    rows, episodes, seeds = {}, {}, set()
+    for sc, f in evals.items():
+        doc = json.loads(Path(f).read_text())
+        if doc["scene"] != sc:
+            raise ValueError(f"{f} is an evaluation on {doc['scene']!r}, not {sc!r}")
+        agg = doc["aggregate"]
+        rows[sc] = {c: agg[c] for c in TABLE_COLUMNS}
+        episodes[sc] = int(agg["episodes"])
+        seeds.add(int(doc["seed"]))
+    if len(seeds) > 1:
+        raise ValueError(f"the evaluations use different test seeds: {sorted(seeds)}")
+    planned = int(cfg["train"]["episodes"])
+    stopped = f"stopped at episode {last['episode']} of its {planned}" if last["episode"] < planned else ""
+    return {"method": method, "seed": seed, "profile": profile, "checkpoint": checkpoint.name,
+            "checkpoint_episode": meta.get("episode"), "source": _shown_path(checkpoint),
+            "episodes": last["episode"], "env_steps": last["env_steps"], "updates": last["updates"],
+            "training_wall_s": last.get("wall_s"),
+            "validation": {"best_sr": best_sr if vals else None, "mean_sr": mean_sr if vals else None,
+                           "evaluations": len(vals), "scene": cfg["train"]["eval_scene"],
+                           "episodes": cfg["train"]["eval_episodes"]},
+            "test": {"episodes": episodes, "seed": seeds.pop() if seeds else 0, "rows": rows},
+            "seeds_trained": sorted(candidates), "chosen_by": "validation" if len(candidates) > 1 else "only",
+            "commit": _git_commit(), "note": "; ".join(x for x in (stopped, note) if x)}
+
+
+def export_run(run: Path, dest: Path, name: str, evals: dict[str, Path], checkpoint: str = "best",
+               others: tuple[Path, ...] = (), note: str = "") -> Path:
+    """A shipped model from one `crar train` run, as `export_models` makes them from a
+    reproduction: the inference-only copy (weights and metadata, no optimiser state) of the run's
+    `checkpoint` as `dest/name`, with its model card (`run_card`) in meta.json and MODEL.md."""
+    src = run / "checkpoints" / checkpoint
+    card = {**run_card(run, src, evals, others, note), "name": name}
+    meta = ckpt.read_meta(src)
+    meta = {k: v for k, v in meta.items() if k not in ("files", "schema", "written_at")}
+    meta["exported_from"] = f"{card['source']} ({card['profile']} profile, {checkpoint} checkpoint)"
+    meta["card"] = card
+    return _write_model(dest, name, src, meta)
 
 
 def archive_checkpoint(src: Path, dest: Path, keep: tuple[str, ...] = ("weights.safetensors",)) -> Path:
@@ -197,7 +306,7 @@ def archive(profile: Profile, out: Path, dest: Path) -> Path:
     for a profile with `archive_checkpoints`, weights-only copies of the evaluated checkpoints),
     without optimiser state or replay, so that `crar reproduce --stage report --out <dest>`
     rebuilds the tables and figures on a fresh clone (without archived checkpoints, figures drive
-    the exported `models/`)."""
+    the exported `models/paper/`)."""
 
 
     for m, s in profile.jobs():
@@ -311,7 +420,7 @@ def commit_archive(dest: Path, message: str) -> bool:
 
 
 def reproduce(profile: Profile, out: Path, report: Path, stages: tuple[str, ...] = STAGES, progress: bool = True,
-              remeasure: bool = False, models: Path = Path("models"), archive_to: Path | None = None,
+              remeasure: bool = False, models: Path = PAPER_MODELS, archive_to: Path | None = None,
               commit: bool = False) -> Path | None:
     """Run the stages; `models` is where figures find exported policies when `out` is an archive.
     With `archive_to`, runs finished there are imported first, and each run that finishes

@@ -10,12 +10,17 @@ is the test suite's.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 # Table III / V methods, Table IV ablations (run_config.VARIANTS names)
 MAIN_METHODS = ("crar", "td3", "ddpg", "sesn", "o-td3")
 ABLATIONS = ("crar-rc", "crar-rs", "crar-sc", "crar-d")
 ALL_METHODS = MAIN_METHODS + ABLATIONS
 EVAL_SCENES = ("test1", "test2", "density0", "density5", "density10")
+# where the models a reproduction exports ship (`crar reproduce --export models/paper`) and where its
+# figures find them: every profile here trains under the run config's `paper` profile (the fixed
+# hall); `models/` itself ships the `general` profile's
+PAPER_MODELS = Path("models") / "paper"
 
 
 @dataclass(frozen=True)
@@ -45,7 +50,7 @@ class Profile:
     # "headline-first" (CRAR and TD3 seeds interleaved, then DDPG, then the rest by seed: an
     # interrupted reproduction has the headline comparison first)
     order: str = "slow-first"
-    # which seed of a method `models/` ships and the figures drive: "first" (its first seed) or
+    # which seed of a method `models/paper/` ships and the figures drive: "first" (its first seed) or
     # "validation" (the best validation score, `train.shown_seed`; never the test seeds)
     shown: str = "first"
     # the archive (`crar reproduce --archive`) keeps weights-only copies of the evaluated

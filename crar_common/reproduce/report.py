@@ -366,7 +366,7 @@ def write_report(dest: Path, out: Path, profile: Profile, results: dict, overhea
            f"report --report docs/results-{profile.name}.md`, from the archive alone, its weights-only checkpoints "
            f"included). " if profile.archive_checkpoints else
            "`crar reproduce --stage report --out docs/results-data`, the archived logs and evaluations plus the "
-           "exported `models/`). ")
+           "exported `models/paper/`). ")
         + "Cells are **mean ± sample std over "
         "training seeds (paper's value)**; methods with one seed have no spread. ρ metrics are over successful "
         "episodes (docs/METRICS.md)."

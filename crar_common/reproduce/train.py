@@ -59,9 +59,14 @@ def finished_profile(profile: Profile, out: Path) -> Profile:
 def validations(out: Path, method: str, seed: int) -> list[dict]:
     """A run's validation results in episode order (the `eval` records of its metrics.jsonl, a
     resumed run's repeats dropped), each with the training wall time at that episode (`wall_s`)."""
+    return run_validations(run_dir(out, method, seed))
+
+
+def run_validations(run: Path) -> list[dict]:
+    """`validations` of the run in directory `run` (a reproduction's or any `crar train` run's)."""
     evals: dict[int, dict] = {}
     wall: dict[int, float] = {}
-    for line in (run_dir(out, method, seed) / "metrics.jsonl").read_text().splitlines():
+    for line in (run / "metrics.jsonl").read_text().splitlines():
         r = json.loads(line)
         if "eval" in r:
             evals[r["eval"]["episode"]] = r["eval"]
@@ -71,14 +76,19 @@ def validations(out: Path, method: str, seed: int) -> list[dict]:
 
 
 def validation_score(out: Path, method: str, seed: int) -> tuple[float, float]:
-    """(best validation SR, mean validation SR) of a run: what picks the seed that `models/` ships
+    """(best validation SR, mean validation SR) of a run: what picks the seed that `models/paper/` ships
     (-inf, -inf for a run without validation)."""
-    srs = [v["SR"] for v in validations(out, method, seed)]
+    return score_of(validations(out, method, seed))
+
+
+def score_of(vals: list[dict]) -> tuple[float, float]:
+    """(best SR, mean SR) of validation results (`run_validations`); (-inf, -inf) for none."""
+    srs = [v["SR"] for v in vals]
     return (max(srs), sum(srs) / len(srs)) if srs else (float("-inf"), float("-inf"))
 
 
 def shown_seed(out: Path, profile: Profile, method: str) -> int:
-    """The seed of a method that `models/` ships and the figures drive: its first seed, or (profile
+    """The seed of a method that `models/paper/` ships and the figures drive: its first seed, or (profile
     `shown="validation"`) the one whose validation score is best (best SR, then mean SR, then the
     lowest seed). Never chosen on the test seeds."""
     seeds = profile.seeds[method]

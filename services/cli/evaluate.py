@@ -50,34 +50,51 @@ def _cell(x, w: int) -> str:
     return f"{x:>{w}.2f}" if isinstance(x, (int, float)) and x == x else f"{'-':>{w}}"
 
 
+def _model_dirs(directory: Path) -> list[Path]:
+    """The models in ``directory`` (folders with meta.json), then those one folder down
+    (``models/paper/crar``), each group by name."""
+    if not directory.is_dir():
+        return []
+    subs = sorted(p for p in directory.iterdir() if p.is_dir())
+    top = [p for p in subs if (p / "meta.json").exists()]
+    return top + [q for p in subs if p not in top for q in sorted(p.iterdir()) if (q / "meta.json").exists()]
+
+
 def models_cmd(
     directory: Annotated[Path, typer.Argument(help="where the shipped models are")] = Path("models"),
 ) -> None:
-    """List the shipped models with their model cards (method, seed, budget, validation and test SR)."""
+    """List the shipped models with their model cards (method, seed, budget, validation and test SR) and
+    the profile each was trained under: `general` (generated worlds; models/crar, models/td3) or `paper`
+    (the fixed training hall; models/paper/...)."""
     # lazy: crar_common.checkpoint (torch, safetensors), adds 1.6 s to crar --help (measured)
     from crar_common import checkpoint as ckpt
+    from crar_common.run_config import profile_of
 
-    found = sorted(p for p in directory.iterdir() if (p / "meta.json").exists()) if directory.is_dir() else []
+    found = _model_dirs(directory)
     if not found:
         typer.echo(f"error: no models in {directory}", err=True)
         raise typer.Exit(2)
-    typer.echo(f"{'model':<14} {'method':<9} {'seed':>4} {'episodes':>8} {'env steps':>10} {'train h':>7} "
-               f"{'val SR':>6} {'test1 SR':>8} {'test2 SR':>8}  profile")
+    typer.echo(f"{'model':<18} {'method':<9} {'seed':>4} {'episodes':>8} {'env steps':>10} {'train h':>7} "
+               f"{'val SR':>6} {'unseen SR':>9} {'test1 SR':>8} {'test2 SR':>8}  profile")
     for p in found:
+        name = p.relative_to(directory).as_posix()
         meta = ckpt.read_meta(p, verify=False)
+        profile = profile_of(meta.get("config") or {}) or "?"
         card = meta.get("card")
         if card is None:  # an export without a card: what the checkpoint itself says
             v = meta.get("config", {}).get("variant", {}).get("name", "?")
             seed = meta.get("config", {}).get("train", {}).get("seed", "?")
-            typer.echo(f"{p.name:<14} {v:<9} {seed:>4} {meta.get('episode', '?'):>8} {meta.get('env_steps', '?'):>10} "
-                       f"{'?':>7} {'?':>6} {'?':>8} {'?':>8}  (no model card)")
+            typer.echo(f"{name:<18} {v:<9} {seed:>4} {meta.get('episode', '?'):>8} {meta.get('env_steps', '?'):>10} "
+                       f"{'?':>7} {'?':>6} {'?':>9} {'?':>8} {'?':>8}  {profile} (no model card)")
             continue
         rows = card["test"]["rows"]
-        typer.echo(f"{p.name:<14} {card['method']:<9} {card['seed']:>4} {card['episodes']:>8} {card['env_steps']:>10,} "
+        # a reproduction's card names its budget profile (crar reproduce --profile full): said beside the training profile
+        budget = f" ({card['profile']} budget)" if card.get("profile") not in (None, profile) else ""
+        typer.echo(f"{name:<18} {card['method']:<9} {card['seed']:>4} {card['episodes']:>8} {card['env_steps']:>10,} "
                    f"{_cell((card['training_wall_s'] or float('nan')) / 3600, 7)} "
-                   f"{_cell(card['validation']['best_sr'], 6)} "
+                   f"{_cell(card['validation']['best_sr'], 6)} {_cell(rows.get('unseen', {}).get('SR'), 9)} "
                    f"{_cell(rows.get('test1', {}).get('SR'), 8)} {_cell(rows.get('test2', {}).get('SR'), 8)}  "
-                   f"{card['profile']}")
+                   f"{profile}{budget}")
 
 
 scenes_app = typer.Typer(add_completion=False, help="The shipped scenes and world families; generate a world.")

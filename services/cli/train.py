@@ -97,7 +97,8 @@ def reproduce_cmd(
     report: Annotated[Path | None, typer.Option(help="default docs/results.md (full) or <out>/results.md")] = None,
     stage: Annotated[list[str] | None, typer.Option(help="train | eval | overhead | report (repeatable; default all)")] = None,
     remeasure: Annotated[bool, typer.Option(help="measure Table II again even if stored")] = False,
-    export: Annotated[Path | None, typer.Option(help="also write each method's seed-0 policy here (e.g. models)")] = None,
+    export: Annotated[Path | None, typer.Option(help="also write each method's shown seed here, with its model card "
+                                                "(models/paper: the shipped paper-profile models)")] = None,
     archive_to: Annotated[Path | None, typer.Option("--archive", help="archive here (logs, evaluations, weights-only "
                                                     "checkpoints for the paper profile): finished runs found there are "
                                                     "imported, and each run is archived as it finishes")] = None,
