@@ -105,18 +105,17 @@ def card_md(card: dict, where: str | None = None) -> str:
     "Use:" line (default `models/<name>`)."""
     v, t = card["validation"], card["test"]
     where = where or f"models/{card['name']}"
-    chosen = {"validation": "the best validation score", "only": "its only trained seed"}.get(card["chosen_by"],
-                                                                                              "its first seed")
+    chosen = {"validation": "chosen by the best validation score; never on the test seeds",
+              "only": "the only seed trained"}.get(card["chosen_by"], "chosen by its first seed; never on the test seeds")
     n = t["episodes"]
     per_scene = isinstance(n, dict)  # test rows of different episode counts (a held-out family and the scenes)
-    if card.get("checkpoint_episode") is not None:
-        ckpt_at = f" (episode {card['checkpoint_episode']})"
-    else:
-        ckpt_at = ""
+    ckpt_at = f" (episode {card['checkpoint_episode']})" if card.get("checkpoint_episode") is not None else ""
     lines = [f"# Model `{card['method']}` (seed {card['seed']})", "",
              f"- method **{card['method']}**, training seed {card['seed']} of {card['seeds_trained']} "
-             f"(chosen by {chosen}; never on the test seeds)",
-             f"- {card['episodes']} training episodes, {card['env_steps']:,} env steps, {card['updates']:,} learner "
+             f"({chosen})",
+             f"- {card['episodes']} training episodes"
+             + (f" (stopped; {card['planned_episodes']} planned)" if card.get("planned_episodes") else "")
+             + f", {card['env_steps']:,} env steps, {card['updates']:,} learner "
              "updates, " + (f"{card['training_wall_s'] / 3600:.2f} h of training wall time"
                             if card.get("training_wall_s") else "training wall time not recorded"),
              f"- checkpoint: `{card['checkpoint']}`{ckpt_at} of the run ({card['source']}), profile `{card['profile']}`",
@@ -223,17 +222,16 @@ def run_card(run: Path, checkpoint: Path, evals: dict[str, Path], others: tuple[
     if len(seeds) > 1:
         raise ValueError(f"the evaluations use different test seeds: {sorted(seeds)}")
     planned = int(cfg["train"]["episodes"])
-    stopped = f"stopped at episode {last['episode']} of its {planned}" if last["episode"] < planned else ""
     return {"method": method, "seed": seed, "profile": profile, "checkpoint": checkpoint.name,
             "checkpoint_episode": meta.get("episode"), "source": _shown_path(checkpoint),
-            "episodes": last["episode"], "env_steps": last["env_steps"], "updates": last["updates"],
-            "training_wall_s": last.get("wall_s"),
+            "episodes": last["episode"], "planned_episodes": planned if last["episode"] < planned else None,
+            "env_steps": last["env_steps"], "updates": last["updates"], "training_wall_s": last.get("wall_s"),
             "validation": {"best_sr": best_sr if vals else None, "mean_sr": mean_sr if vals else None,
                            "evaluations": len(vals), "scene": cfg["train"]["eval_scene"],
                            "episodes": cfg["train"]["eval_episodes"]},
             "test": {"episodes": episodes, "seed": seeds.pop() if seeds else 0, "rows": rows},
             "seeds_trained": sorted(candidates), "chosen_by": "validation" if len(candidates) > 1 else "only",
-            "commit": _git_commit(), "note": "; ".join(x for x in (stopped, note) if x)}
+            "commit": _git_commit(), "note": note}
 
 
 def export_run(run: Path, dest: Path, name: str, evals: dict[str, Path], checkpoint: str = "best",
