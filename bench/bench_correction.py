@@ -1,7 +1,7 @@
 """Does the Risk Correction prevent collisions? (not a timed test)
 
     python bench/bench_correction.py [--episodes 100] [--scene train] [--set k_risk=0.2 ...]
-    python bench/bench_correction.py --policy models/crar-s0 --scene test1
+    python bench/bench_correction.py --policy models/paper/crar-s0 --scene test1
     python bench/bench_correction.py --scene generated --rho-max 10 --episodes 200 \
         --variant paper: --variant reach:l_leng_mode=reach,omega_per=second,omega_from=path
 

@@ -26,7 +26,7 @@ def core_cost(reps: int) -> dict[str, float]:
     from crar_common.acting import SensorInput, act_batch, initial_state
     from crar_common.models import load_model
 
-    params = load_model("models/crar-s0").params
+    params = load_model("models/paper/crar-s0").params
     rng = np.random.default_rng(0)
     scans = rng.uniform(0.3, 3.5, (256, 180)).astype(np.float32)
     out = {}

@@ -4,7 +4,7 @@
         [--driver goal|crar ...] [--correct] [--variant NAME:key=value,... ...]
 
 Drives ``--episodes`` seeded episodes per driver ("goal": the goal seeker; "crar": the shipped
-``models/crar`` policy, its predictor trained with the paper's risk') and per RiskConfig variant
+``models/paper/crar`` policy, its predictor trained with the paper's risk') and per RiskConfig variant
 (default: the paper's constants and the reach option), the acting core observing every step as in
 training, the correction off unless ``--correct``. Each step's return is the environment's reward
 terms (eq. 27-34, ``info["reward_terms"]``) plus the acting core's risk term of eq. (28)
@@ -78,7 +78,7 @@ def main() -> None:
     ap.add_argument("--correct", action="store_true", help="the correction on (k_eta never switches it off)")
     ap.add_argument("--variant", action="append", default=[], help="NAME:key=value,... (repeatable)")
     a = ap.parse_args()
-    model = load_model("crar").params if "crar" in a.driver else None
+    model = load_model("paper/crar").params if "crar" in a.driver else None
     print(f"scene {a.scene}, {a.episodes} episodes, seed {a.seed}, rho_max {a.rho_max}, correction "
           f"{'on' if a.correct else 'off'}")
     for text in a.variant or DEFAULT_VARIANTS:

@@ -4,7 +4,7 @@ timed test).
     python bench/bench_risk_signal.py [--out PATH] [--test1 20] [--parts geometry,skill,gate]
                                       [--set l_leng_mode=reach l_reach=2.8 omega_per=second ...]
 
-1. Real risk' (eq. 5-7, 25) and the shipped model's predicted risk' at t+1..t+3 (`models/crar`,
+1. Real risk' (eq. 5-7, 25) and the shipped model's predicted risk' at t+1..t+3 (`models/paper/crar`,
    through the acting core's ``observe_batch``, the path acting takes) for one pedestrian, or a
    box, in an empty hall, against distance, bearing and closing speed. The scene is static and the
    robot is placed: "approaching at c" means the three stacked frames t-2, t-1, t are c * dt apart
@@ -71,13 +71,13 @@ NEAR = 1.0  # m: the "near" rows of the skill table, min range at t under this
 
 # ----------------------------------------------------------------------------------- model, scenes
 def paper_model() -> ActingParams:
-    """The shipped ``models/crar``'s acting parameters; its risk constants are RiskConfig's
+    """The shipped ``models/paper/crar``'s acting parameters; its risk constants are RiskConfig's
     defaults (the paper profile), checked here."""
     from crar_common.models import load_model
 
-    params = load_model("crar").params
+    params = load_model("paper/crar").params
     if params.cfg.risk != RiskConfig():
-        raise RuntimeError("models/crar's RiskConfig is not the paper's")
+        raise RuntimeError("models/paper/crar's RiskConfig is not the paper's")
     return params
 
 

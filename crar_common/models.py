@@ -1,12 +1,14 @@
 """The one way to load a trained model for acting.
 
 ``load_model(spec)`` takes any of
-  * a shipped model's name: ``crar``, ``td3``, ``paper/crar`` (looked up in ``$CRAR_MODELS_DIR``,
-    else ``./models``, else the ``models/`` folder of this checkout);
+  * a shipped model's name (looked up in ``$CRAR_MODELS_DIR``, else ``./models``, else the
+    ``models/`` folder of this checkout): ``crar`` and ``td3`` are the ``general`` profile's
+    (generated worlds), ``paper/crar``, ``paper/td3``, ``paper/crar-s0``, ... the ``paper``
+    profile's (the fixed training hall; ``crar reproduce --export models/paper``);
   * a model or checkpoint directory (one with ``meta.json``), or its ``weights.safetensors``;
   * a run directory or a checkpoints directory (its ``best``, else its newest valid checkpoint);
-  * ``models/crar`` where only seeded copies ship (``models/crar-s0``, ...): the copy whose model
-    card has the best validation score;
+  * ``models/paper/crar`` where only seeded copies ship (``models/paper/crar-s0``, ...): the
+    copy whose model card has the best validation score;
 and returns the verified checkpoint's ``ActingParams`` with its ``meta.json``. Evaluation, the API,
 ``Navigator``, export and the reproduction all load through it, so they run the same weights the
 same way.
@@ -52,8 +54,8 @@ def models_dirs() -> list[Path]:
 
 
 def seeded_copy(path: Path) -> Path | None:
-    """``models/crar`` when only seeded copies ship (``models/crar-s0``, ...): the one whose model
-    card has the best validation score (then the lowest seed), or None."""
+    """``models/paper/crar`` when only seeded copies ship (``models/paper/crar-s0``, ...): the one
+    whose model card has the best validation score (then the lowest seed), or None."""
     if not path.parent.is_dir():
         return None
     found = []

@@ -2,7 +2,7 @@
 
     from crar_common.navigator import Navigator
 
-    nav = Navigator.load("models/crar-s0")        # a shipped model, a checkpoint or a run dir
+    nav = Navigator.load("models/crar")           # a shipped model, a checkpoint or a run dir
     cmd = nav.act(scan, goal_distance=4.2, goal_angle=0.3, v=0.5, omega=0.0)
     robot.drive(cmd.v, cmd.omega)                 # m/s, rad/s
 

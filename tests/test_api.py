@@ -231,9 +231,9 @@ def test_not_ready_until_a_checkpoint_appears_and_robots_expire(run_dir, tmp_pat
 
 
 def test_only_listed_checkpoints_can_be_activated_or_downloaded():
-    """With --checkpoint models/crar-s0, /checkpoints lists that one; its sibling models (td3-s0,
+    """With --checkpoint models/paper/crar-s0, /checkpoints lists that one; its sibling models (td3-s0,
     ddpg-s0) are neither activatable nor downloadable."""
-    root = Path(__file__).resolve().parents[1] / "models"
+    root = Path(__file__).resolve().parents[1] / "models" / "paper"
     with LiveServer(checkpoint=root / "crar-s0", api_token=TOKEN) as srv:
         c = srv.client
         listed = [x["id"] for x in c.get("/checkpoints").json()["checkpoints"]]

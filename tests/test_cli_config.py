@@ -44,7 +44,7 @@ def test_train_options_default_to_the_train_config():
 
 def test_every_process_shares_one_settings_base():
     assert issubclass(APISettings, SettingsBase) and issubclass(CommonSettings, SettingsBase)
-    api = APISettings(checkpoint="models/crar-s0")
+    api = APISettings(checkpoint="models/crar")
     t = build_config("crar", profile=DEFAULT_PROFILE).train
     c = api.algorithm_config().train  # unset short forms: the default profile's values
     assert (c.seed, c.scene, c.utd) == (t.seed, t.scene, t.utd)
@@ -99,7 +99,7 @@ def test_the_commands_in_the_order_crar_help_lists_them():
 def test_eval_outputs_are_named_after_the_run(tmp_path):
     names = set()
     for model in ("crar-s0", "td3-s0"):
-        r = subprocess.run([sys.executable, "-m", "services.cli", "eval", "--policy", str(ROOT / "models" / model),
+        r = subprocess.run([sys.executable, "-m", "services.cli", "eval", "--policy", str(ROOT / "models" / "paper" / model),
                             "--scene", "test1", "--episodes", "1", "--no-progress"], capture_output=True, text=True,
                            timeout=180, cwd=tmp_path, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
         assert r.returncode == 0, r.stderr

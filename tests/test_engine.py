@@ -128,7 +128,7 @@ def test_actor_warmup_ends_when_the_fleet_passes_warmup_steps(tmp_path, variant)
 
 
 # ---------------------------------------------------------------------------- serving = evaluation
-MODEL = "models/crar-s0"
+MODEL = "models/paper/crar-s0"
 
 
 class _Recording:

@@ -14,7 +14,7 @@ import pytest
 
 ort = pytest.importorskip("onnxruntime")
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = "models/crar-s0"
+MODEL = "models/crar"
 TOL = 1e-5
 
 

@@ -73,7 +73,7 @@ def test_shipped_crar_drives_test_env_1_from_a_720_beam_270_degree_lidar():
     angles = -fov / 2 + np.arange(720) * (fov / 719)
     sr = {}
     for sensor in ("native", "720x270"):
-        nav = Navigator.load("models/crar-s0")
+        nav = Navigator.load("models/paper/crar-s0")
         env = NavEnv("test1", nav.params.cfg.env)
         wins = 0
         for i in range(50):

@@ -307,6 +307,7 @@ def test_runs_are_archived_and_committed_as_they_finish_and_a_fresh_clone_import
     assert card["method"] == "crar" and card["seed"] == 0 and card["episodes"] == 2
     assert set(card["test"]["rows"]) == {"test1"} and card["validation"]["evaluations"] == 2
     assert "# Model `crar` (seed 0)" in (models / "crar" / "MODEL.md").read_text()
+    assert f"--policy {models / 'crar'} --scene" in (models / "crar" / "MODEL.md").read_text()  # where it is
     r = CliRunner().invoke(app, ["models", str(models)])
     assert r.exit_code == 0 and "crar" in r.output and "td3" in r.output, r.output
     from crar_common.evaluation import make_policy
@@ -335,7 +336,7 @@ def test_shipped_models_have_cards_and_resolve_without_a_seed_suffix(tmp_path):
     from crar_common.models import seeded_copy
     from crar_common.reproduce.profiles import ALL_METHODS
 
-    root = Path(__file__).resolve().parents[1] / "models"
+    root = Path(__file__).resolve().parents[1] / "models" / "paper"  # what the reproductions exported
     r = CliRunner().invoke(app, ["models", str(root)])
     assert r.exit_code == 0 and "no model card" not in r.output
     for m in ALL_METHODS:  # every method ships, with its card

@@ -1,5 +1,5 @@
 """bench/bench_risk_signal.py: its probes and statistics against values worked out by hand or
-measured before, with the paper's constants (RiskConfig defaults, models/crar).
+measured before, with the paper's constants (RiskConfig defaults, models/paper/crar).
 
 Hand values (RiskConfig: l_max 3.5, l_crit 0.6, floor 0.2, k_l = 0.3 (1 + (0.6 - m) / 0.4),
 risk_max 5): a pedestrian (r = 0.3 m) whose centre is 0.6 m ahead leaves min(l) = 0.3 m, so

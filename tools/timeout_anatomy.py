@@ -1,6 +1,6 @@
 """Why did the episodes time out? A policy's timeouts on a scene, replayed and measured.
 
-    python tools/timeout_anatomy.py --policy models/o-td3 --scene test2 [--episodes 100] [--seed 0]
+    python tools/timeout_anatomy.py --policy models/paper/o-td3 --scene test2 [--episodes 100] [--seed 0]
         [--window 30] [--out runs/anatomy/o-td3-test2-timeouts.json]
 
 Replays the same seeded episodes as ``crar eval`` (``episode_seed(seed, i)``; the policy acts

@@ -10,7 +10,7 @@ import typer
 
 def export_cmd(
     onnx: Annotated[Path, typer.Option("--onnx", help="write policy.onnx, risk_predictor.onnx, constants.json here")],
-    checkpoint: Annotated[str, typer.Option(help="a checkpoint, run dir or shipped model")] = "models/crar-s0",
+    checkpoint: Annotated[str, typer.Option(help="a checkpoint, run dir or shipped model")] = "models/crar",
 ) -> None:
     """The policy and risk predictor as ONNX files for robots that run onnxruntime (README)."""
     # lazy: crar_common.export (torch; onnx is optional), adds 1.5 s to crar --help (measured)

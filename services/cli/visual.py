@@ -81,7 +81,7 @@ def plot_cmd(
 
 def video_cmd(
     scene: Annotated[str, typer.Option(help="a shipped scene (crar scenes) or a scene .json")] = "test2",
-    policy: Annotated[str, typer.Option(help="orca | goal | random | stop | a checkpoint or model")] = "models/crar-s0",
+    policy: Annotated[str, typer.Option(help="orca | goal | random | stop | a checkpoint or model")] = "models/crar",
     seed: Annotated[int, typer.Option(help="evaluation seed")] = 0,
     index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
     every: Annotated[int, typer.Option(min=1, help="control steps (0.1 s each) per frame")] = 3,
