@@ -13,6 +13,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+# A field added to a config after runs were made under it carries this metadata: at its default
+# it is left out of the hash, so every config made before it keeps its hash (resume, the weight
+# store and the reproduction's archive compare hashes), and a changed value still changes it.
+ADDED = {"hash": "omit at default"}
+
+
+def added_field(default: Any = dataclasses.MISSING, **kw) -> Any:
+    """``dataclasses.field`` of a field added later: left out of the hash at its default."""
+    return field(default=default, metadata=ADDED, **kw)
+
+
 
 @dataclass(frozen=True)
 class RobotConfig:
@@ -29,6 +40,14 @@ class RobotConfig:
     l_max: float = 3.5  # m, Table I
     n_alpha: int = 6  # beams averaged per sector, eq. (3) -> 30 sectors
     lidar_noise_std: float = 0.0  # m, optional Gaussian range noise
+    # LiDAR frames before t whose sectors also enter s_t (t-1, then t-2): 0 is eq. (26) as written,
+    # one scan, so the policy sees no motion; at most 2, the predictor's stack (Sec. IV-A)
+    past_frames: int = added_field(0)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.past_frames <= 2:
+            raise ValueError(f"RobotConfig.past_frames must be 0, 1 or 2 (the scan stack holds t-2..t), "
+                             f"got {self.past_frames}")
 
     @property
     def n_sectors(self) -> int:
@@ -36,8 +55,9 @@ class RobotConfig:
 
     @property
     def obs_dim(self) -> int:
-        """Length of the state s_t (eq. 26): the sectors + rho', phi', v', omega', risk'."""
-        return self.n_sectors + 5
+        """Length of the state s_t (eq. 26): the sectors (of t, then of each past frame) + rho',
+        phi', v', omega', risk'."""
+        return self.n_sectors * (1 + self.past_frames) + 5
 
     @property
     def max_d(self) -> float:
@@ -101,17 +121,6 @@ class EnvConfig:
 
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
-
-
-# A field added to a config after runs were made under it carries this metadata: at its default
-# it is left out of the hash, so every config made before it keeps its hash (resume, the weight
-# store and the reproduction's archive compare hashes), and a changed value still changes it.
-ADDED = {"hash": "omit at default"}
-
-
-def added_field(default: Any = dataclasses.MISSING, **kw) -> Any:
-    """``dataclasses.field`` of a field added later: left out of the hash at its default."""
-    return field(default=default, metadata=ADDED, **kw)
 
 
 def _hashed(cfg: Any, d: dict) -> dict:

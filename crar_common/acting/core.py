@@ -33,6 +33,7 @@ from crar_common.acting.observation import (
     beam_bearings,
     build_observations,
     clip_scan,
+    fill_past_sectors,
     robot_features,
 )
 from crar_common.acting.params import ActingParams
@@ -140,6 +141,8 @@ def observe_batch(params: ActingParams, states: Sequence[RobotState],
         for k, frame in enumerate(frames):  # the first frame of an episode fills t-2 and t-1
             stacked[i, k] = frame
     stacks = list(stacked)
+    if robot.past_frames:  # the policy's own view of motion: the past frames' sectors
+        fill_past_sectors(obs, stacked, robot)
     if params.use_predictor:
         predicted = params.predictor.batch(stacked, feats_arr)
     else:

@@ -1,8 +1,10 @@
 """The policy's observation, built in one place from raw sensor data (eq. 20-26).
 
-Layout of s_t, float32[obs_dim] with obs_dim = n_sectors + 5 (35 for the paper's 180-beam LiDAR
-averaged over n_alpha = 6 beams):
+Layout of s_t, float32[obs_dim] with obs_dim = n_sectors x (1 + past_frames) + 5 (35 for the
+paper's 180-beam LiDAR averaged over n_alpha = 6 beams, past_frames = 0):
     [SECTORS]  LiDAR sectors, eq. (3): mean of n_alpha consecutive beams, / l_max    in [0, 1]
+    [PAST]     the same sectors of the scans at t-1, then t-2 (``RobotConfig.past_frames``
+               of them, none in eq. 26; the first step of an episode repeats the scan at t)
     [RHO]      rho'   = min(1, distance to goal / rho_max) (eq. 20, 22)              in [0, 1]
     [PHI]      phi'   = bearing of the goal / pi (eq. 21, 23; + = counter-clockwise)  in [-1, 1]
     [V]        v'     = clip(v / v_max, 0, 1) (eq. 24)                               in [0, 1]
@@ -87,12 +89,17 @@ def lidar_sectors(scan: np.ndarray, n_alpha: int, l_max: float) -> np.ndarray:
 
 
 def build_observations(scans: np.ndarray, rho: np.ndarray, phi: np.ndarray, v: np.ndarray,
-                       omega: np.ndarray, robot: RobotConfig, rho_max: float) -> np.ndarray:
+                       omega: np.ndarray, robot: RobotConfig, rho_max: float,
+                       stack: np.ndarray | None = None) -> np.ndarray:
     """s_t for B robots with risk' = 0: scans float32[B, n_beams] metres, already clipped to
-    [l_min, l_max] (``clip_scan``); rho, phi, v, omega float[B] -> float32[B, obs_dim]."""
+    [l_min, l_max] (``clip_scan``); rho, phi, v, omega float[B] -> float32[B, obs_dim].
+    ``stack`` float32[B, 3, n_beams] (t-2, t-1, t, clipped) fills the past frames' sectors; without
+    it they repeat the scan at t (an episode's first step)."""
     n = scans.shape[0]
     obs = np.zeros((n, obs_dim(robot)), np.float32)
     obs[:, : robot.n_sectors] = lidar_sectors(scans, robot.n_alpha, robot.l_max) / robot.l_max  # eq. (3), (22)
+    if robot.past_frames:
+        fill_past_sectors(obs, stack if stack is not None else np.repeat(scans[:, None], 3, axis=1), robot)
     for i in range(n):  # python floats per robot: the same rounding for a batch of one or many
         o = obs[i]
         o[RHO] = min(1.0, float(rho[i]) / rho_max)  # eq. (22)
@@ -102,10 +109,25 @@ def build_observations(scans: np.ndarray, rho: np.ndarray, phi: np.ndarray, v: n
     return obs
 
 
-def build_observation(x: SensorInput, robot: RobotConfig, rho_max: float) -> np.ndarray:
-    """s_t of one robot (risk' = 0), float32[obs_dim]; the scan is clipped here."""
-    return build_observations(clip_scan(x.scan, robot)[None], [x.rho], [x.phi], [x.v], [x.omega], robot,
-                              rho_max)[0]
+def fill_past_sectors(obs: np.ndarray, stack: np.ndarray, robot: RobotConfig) -> None:
+    """Write the [PAST] block of s_t in place: obs float32[B, obs_dim]; stack float32[B, 3, n_beams]
+    clipped scans, oldest first (t-2, t-1, t). Past frame k (1 = t-1) lands in sectors block k."""
+    ns = robot.n_sectors
+    for k in range(1, robot.past_frames + 1):
+        obs[:, ns * k: ns * (k + 1)] = lidar_sectors(stack[:, -1 - k], robot.n_alpha, robot.l_max) / robot.l_max
+
+
+def build_observation(x: SensorInput, robot: RobotConfig, rho_max: float,
+                      past: tuple[np.ndarray, ...] = ()) -> np.ndarray:
+    """s_t of one robot (risk' = 0), float32[obs_dim]; the scan is clipped here. ``past``: the
+    clipped scans before t, oldest first (the last two are used when ``robot.past_frames``)."""
+    scan = clip_scan(x.scan, robot)
+    stack = None
+    if robot.past_frames:
+        frames = (*(past if past else (scan, scan)), scan)[-3:]
+        frames = (frames[0],) * (3 - len(frames)) + tuple(frames)
+        stack = np.stack(frames)[None]
+    return build_observations(scan[None], [x.rho], [x.phi], [x.v], [x.omega], robot, rho_max, stack)[0]
 
 
 _BEAM_BEARINGS: dict[int, np.ndarray] = {}

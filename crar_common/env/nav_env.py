@@ -19,6 +19,7 @@ from crar_common.acting.observation import (
     PHI,
     SensorInput,
     build_observation,
+    clip_scan,
     goal_polar,
     lidar_sectors,
     obs_dim,
@@ -83,6 +84,7 @@ class NavEnv(gym.Env):
         self.goal = self.episode.goal
         self.v = self.omega = 0.0
         self.steps = 0
+        self._past: tuple[np.ndarray, ...] = ()  # clipped scans before t, for RobotConfig.past_frames
         self.scan = self.world.scan(self.x, self.y, self.yaw, self.np_random)
         self.rho, self.phi = goal_polar(self.x, self.y, self.yaw, self.goal)
         self.min_range = float(self.scan.min())
@@ -105,6 +107,8 @@ class NavEnv(gym.Env):
         self.v, self.omega = v, omega
         self.steps += 1
         self.world.update(self.steps * r.dt)
+        if r.past_frames:
+            self._past = (*self._past, clip_scan(self.scan, r))[-2:]
         self.scan = self.world.scan(self.x, self.y, self.yaw, self.np_random)
         self.rho, self.phi = goal_polar(self.x, self.y, self.yaw, self.goal)
         self.min_range = float(self.scan.min())
@@ -131,7 +135,7 @@ class NavEnv(gym.Env):
         return SensorInput(self.scan, self.rho, self.phi, self.v, self.omega)
 
     def _obs(self) -> np.ndarray:
-        return build_observation(self.sensor(), self.cfg.robot, self.rho_max)  # eq. (20)-(26), risk' = 0
+        return build_observation(self.sensor(), self.cfg.robot, self.rho_max, self._past)  # eq. (20)-(26), risk' = 0
 
     def robot_features(self) -> np.ndarray:
         """The predictor's six robot features for the current state (see `robot_features`)."""
