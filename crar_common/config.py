@@ -24,7 +24,6 @@ def added_field(default: Any = dataclasses.MISSING, **kw) -> Any:
     return field(default=default, metadata=ADDED, **kw)
 
 
-
 @dataclass(frozen=True)
 class RobotConfig:
     """Differential-drive robot and its LiDAR (Table I)."""
