@@ -2,8 +2,8 @@
 
 One control step of CRAR builds the observation (eq. 3, 20-24) and the predictor's robot features,
 runs the real risk (eq. 5-7), the risk predictor's forward (Fig. 2), the score grid (eq. 8-10)
-and the minimum-score path (eq. 11-12) on one robot's data: arrays of
-3-900 numbers, for which NumPy's per-call cost (about 2-5 us a call, some 150 calls) is most of
+on the body-free scan (the disc's free length per beam) and the minimum-score path (eq. 11-12)
+on one robot's data: arrays of 3-900 numbers, for which NumPy's per-call cost (about 2-5 us a call, some 150 calls) is most of
 the time. These are the same computations as plain loops, compiled by numba (LLVM) once per
 machine and cached beside this file (``cache=True``; a process that finds the cache loads it in
 milliseconds). Hand-written rather than a library: no library computes these equations.
@@ -237,6 +237,47 @@ def _min_score_path(s, nb, first, pref, pref_len, tie_tol, cols):
 min_score_path = _njit(_min_score_path)
 
 
+# ------------------------------------------------------------------ the body's free scan (the shield's grid)
+def _body_free(scan, cos, sin, r2, radius, thr_hit, out):
+    """measurement.body_free_scan as loops: out[k] = max(min(scan[k], min over the returns h
+    (scan[h] < thr_hit) with |d| < radius and s > 0 of s - sqrt(max(r2 - d^2, 0))), 0), where
+    s = scan[h] cos[k, h], d = scan[h] sin[k, h]; the same float64 operations, so the same values.
+    A return h farther than the radius can only block the directions within asin(radius / l_h)
+    of its own (|d| < radius with s > 0): those are the only k visited for it, with two beams of
+    margin (a minimum does not depend on the order it is taken in)."""
+    n = scan.shape[0]
+    step = 2.0 * math.pi / n
+    for k in range(n):
+        out[k] = np.inf
+    for h in range(n):
+        lh = scan[h]
+        if not lh < thr_hit:
+            continue
+        w = n  # every direction
+        if lh > radius:
+            w = int(math.asin(radius / lh) / step) + 2
+        if 2 * w + 1 >= n:
+            lo, hi = 0, n
+        else:
+            lo, hi = h - w, h + w + 1
+        for kk in range(lo, hi):
+            k = kk % n
+            d = lh * sin[k, h]
+            if not abs(d) < radius:
+                continue
+            sd = lh * cos[k, h]
+            if not sd > 0.0:
+                continue
+            val = sd - math.sqrt(max(r2 - d * d, 0.0))
+            if val < out[k]:
+                out[k] = val
+    for k in range(n):
+        out[k] = max(min(scan[k], out[k]), 0.0)
+
+
+body_free = _njit(_body_free)
+
+
 # ------------------------------------------------------------------ risk predictor, Fig. 2
 def conv_relu(h, idx, w, b, out):
     """One Conv1d + ReLU over positions: out[o, co] = relu(b[co] + sum_{t, ci} h[idx[o, t], ci]
@@ -357,6 +398,7 @@ def warm_up() -> float:
     s = np.zeros((2, 2))
     nb = np.zeros((2, 1), np.int64)
     min_score_path(s, nb, np.arange(2), nb, np.ones(2, np.int64), 1e-6, np.empty(2, np.int64))
+    body_free(np.full(4, 1.0), np.ones((4, 4)), np.zeros((4, 4)), 0.04, 0.2, 3.0, np.empty(4))
     f = np.float32
     raw = np.full((1, 6), 2.0, f)
     observe(raw, 0.1, 3.5, 3, np.zeros((1, 4)), 1.0, 1.0, 1.0, np.arange(4), np.zeros(6), 3.5, 1e-3, 0.1, 0.1, 0.1,

@@ -236,3 +236,24 @@ def test_observe_kernel_equals_the_numpy_steps_bit_for_bit() -> None:
     assert got_scans[0, :5].tolist() == [np.float32(robot.l_min)] * 3 + [robot.l_max] * 2
     assert got_feats[2, 4] == np.float32(got_scans[2, 0] / robot.l_max) and got_feats[2, 5] == 0.0  # beam 0: ahead
     assert 0.0 < got_risk[0] <= 1.0
+
+
+@pytest.mark.parametrize("radius", [0.2, 0.05, 1.0])
+def test_body_free_kernel_equals_numpy_bit_for_bit(radius: float) -> None:
+    """The shield's body-free scan: random scans, returns inside the radius, a wall at 0.3 m all
+    round, and 90 and 7 beams (where the per-return window covers the whole circle)."""
+    rng = np.random.default_rng(3)
+    cases = scans(40, seed=3) + [np.full(180, 0.3), np.full(180, 0.1), rng.uniform(0.01, 3.5, 90),
+                                 rng.uniform(0.01, 3.5, 7), np.full(180, 3.5)]
+    for s in cases:
+        s64 = np.asarray(s, np.float64)
+        cos, sin = measurement._relative_bearings(len(s64))
+        want = measurement._body_free_numpy(s64, cos, sin, radius, 3.5, 1e-3)
+        got = measurement.body_free_scan(s, radius, 3.5)
+        assert np.array_equal(got, want)
+    # a return 1 m straight ahead blocks straight ahead at 1 - R (by hand), and nothing 90 deg off
+    s = np.full(180, 3.5)
+    s[0] = 1.0
+    got = measurement.body_free_scan(s, radius, 3.5)
+    assert got[0] == pytest.approx(1.0 - radius, abs=1e-12)
+    assert got[45] == 3.5

@@ -42,6 +42,7 @@ from crar_common.risk.gate import GateResult, RiskCorrector, risk_penalty, state
 from crar_common.risk.real_risk import (
     compute_real_risk_norm,
     real_risk_norm_from_parts,
+    real_risk_norms_from_parts,
     scan_constant,
 )
 
@@ -68,6 +69,12 @@ class RobotState:
         (training: the gate learns across episodes); ``rearm`` zeroes k_eta (a deployed robot)."""
         s = replace(self, scans=(), v_prev=0.0, omega_prev=0.0, risk_streak=0, episode_counted=False)
         return replace(s, k_eta=0, switched_off=False) if rearm else s
+
+    def with_stack(self, scans: tuple[np.ndarray, ...]) -> RobotState:
+        """This state with the stack ``scans`` (clipped frames, oldest first); the rest kept."""
+        return RobotState(scans=scans, v_prev=self.v_prev, omega_prev=self.omega_prev, risk_streak=self.risk_streak,
+                          k_eta=self.k_eta, switched_off=self.switched_off, n_activations=self.n_activations,
+                          episode_counted=self.episode_counted, correction=self.correction)
 
     def with_scans(self, scans: np.ndarray, params: ActingParams) -> RobotState:
         """Replace the stack with frames float[k, n_beams] metres (t-2, t-1 sent by a robot)."""
@@ -154,7 +161,7 @@ def observe_batch(params: ActingParams, states: Sequence[RobotState],
         obs[i, RISK] = state_risk(risk_now, predicted[i], trusted, cfg.variant.state_risk)  # eq. (25)
         out.append(Observation(obs[i], scans[i], stacks[i], feats[i], float(risk_now), predicted[i],
                                float(x.phi)))
-        new.append(replace(st, scans=tuple(stacks[i])))
+        new.append(st.with_stack(tuple(stacks[i])))
     return out, new
 
 
@@ -180,7 +187,10 @@ def _observe_compiled(params: ActingParams, raw: np.ndarray,
                 float(params.rho_max), float(robot.v_max), float(robot.omega_max), slots, beam_bearings(n_l),
                 float(rc.l_max), float(rc.hit_eps), scan_constant(n_l), float(rc.range_jump_abs),
                 float(rc.breakpoint_rel), scans, obs, feats, parts)
-    risks = [real_risk_norm_from_parts(float(p[0]), int(p[1]), float(p[2]), rc) for p in parts]  # eq. (5)-(7)
+    if n > 4:  # eq. (5)-(7); one NumPy pass pays from a few robots on
+        risks = real_risk_norms_from_parts(parts, rc).tolist()
+    else:
+        risks = [real_risk_norm_from_parts(float(p[0]), int(p[1]), float(p[2]), rc) for p in parts]
     return scans, obs, feats, risks
 
 
@@ -213,31 +223,36 @@ def decide_batch(params: ActingParams, states: Sequence[RobotState], observation
                 raise ValueError("exploration needs an explicit rng (np.random.Generator)")
             a = np.clip(a + rng.normal(0.0, explore_std, a.shape), -1.0, 1.0).astype(np.float32)
         proposed[i] = a
-    out, new = [], []
-    for i in range(n):
-        res, st = _decide_one(params, states[i], observations[i], proposed[i], clean.get(i), flags[i],
-                              count=given[i] is None)
-        out.append(res)
-        new.append(st)
-    return out, new
+    decided = [_decide_one(params, states[i], observations[i], proposed[i], clean.get(i), flags[i],
+                           count=given[i] is None) for i in range(n)]
+    r = params.cfg.env.robot
+    # the executed actions in the networks' space, one elementwise pass for the batch (the same
+    # float32 operations, so the same values, as one robot at a time)
+    norm = to_norm_action(np.stack([d[0] for d in decided]), r.v_max, r.omega_max)
+    out = [ActResult(action=action, action_norm=norm[i], policy_action=policy, corrected=corrected, gate=gate,
+                     risk_penalty=penalty, risk_sigma=sigma)
+           for i, (action, policy, corrected, gate, penalty, sigma, _) in enumerate(decided)]
+    return out, [d[6] for d in decided]
 
 
 def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.ndarray,
-                a_clean: np.ndarray | None, correct: bool, count: bool = True) -> tuple[ActResult, RobotState]:
+                a_clean: np.ndarray | None, correct: bool, count: bool = True) -> tuple:
+    """(action, policy action, corrected, gate, risk penalty, risk sigma, new state) of one robot."""
     cfg, r = params.cfg, params.cfg.env.robot
     v = float((a_n[0] + 1.0) * 0.5 * r.v_max)
     omega = float(a_n[1] * r.omega_max)
     trusted = _trusted(params)
     gate = None
-    counters = {}
-    corrector = st.corrector(params)
-    if correct and corrector.active():
+    k_eta, switched_off, n_act, counted = st.k_eta, st.switched_off, st.n_activations, st.episode_counted
+    # RiskCorrector.active() of this state's counters (eq. 13), without building one when idle
+    if correct and st.correction and not switched_off and k_eta <= cfg.risk.k_eta_max:
+        corrector = st.corrector(params)
         ref = a_n if a_clean is None else a_clean
         gate = corrector.decide(o.risk_now, o.predicted, trusted, o.scan, o.goal_bearing, v, omega,
                                 st.v_prev, st.omega_prev, v_policy=float((ref[0] + 1.0) * 0.5 * r.v_max),
                                 omega_policy=float(ref[1] * r.omega_max), count=count)
-        counters = {"k_eta": corrector.k_eta, "switched_off": corrector.switched_off,
-                    "n_activations": corrector.n_activations, "episode_counted": corrector.episode_counted}
+        k_eta, switched_off = corrector.k_eta, corrector.switched_off
+        n_act, counted = corrector.n_activations, corrector.episode_counted
     corrected = gate is not None and gate.activated
     action = np.array([gate.v, gate.omega] if corrected else [v, omega], dtype=np.float32)
     penalty, sigma, streak = 0.0, 0, st.risk_streak
@@ -246,10 +261,10 @@ def _decide_one(params: ActingParams, st: RobotState, o: Observation, a_n: np.nd
         streak = streak + 1 if over is not None else 0
         sigma = over or 0
         penalty = risk_penalty(streak, sigma, cfg.env.reward.r_risk, cfg.env.reward.t_cons)
-    new = replace(st, v_prev=float(action[0]), omega_prev=float(action[1]), risk_streak=streak, **counters)
-    return ActResult(action=action, action_norm=to_norm_action(action, r.v_max, r.omega_max),
-                     policy_action=np.array([v, omega], dtype=np.float32), corrected=corrected, gate=gate, risk_penalty=penalty,
-                     risk_sigma=sigma), new
+    new = RobotState(scans=st.scans, v_prev=float(action[0]), omega_prev=float(action[1]), risk_streak=streak,
+                     k_eta=k_eta, switched_off=switched_off, n_activations=n_act, episode_counted=counted,
+                     correction=st.correction)  # not dataclasses.replace: a quarter of the time
+    return action, np.array([v, omega], dtype=np.float32), corrected, gate, penalty, sigma, new
 
 
 def _risk_sigma(o: Observation, trusted: Sequence[bool], k: float) -> int | None:

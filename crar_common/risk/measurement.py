@@ -139,6 +139,16 @@ def body_free_scan(scan: np.ndarray, radius: float, l_max: float, hit_eps: float
     if radius <= 0.0:
         return scan
     cos, sin = _relative_bearings(len(scan))
+    if jit.ENABLED:  # the same operations as loops (tests/test_jit.py): ~10x quicker for 180 beams
+        out = np.empty_like(scan)
+        jit.body_free(np.ascontiguousarray(scan), cos, sin, radius * radius, float(radius), l_max - hit_eps, out)
+        return out
+    return _body_free_numpy(scan, cos, sin, radius, l_max, hit_eps)
+
+
+def _body_free_numpy(scan: np.ndarray, cos: np.ndarray, sin: np.ndarray, radius: float, l_max: float,
+                     hit_eps: float) -> np.ndarray:
+    """``body_free_scan`` with NumPy: the reference for ``jit.body_free``."""
     hit = scan < l_max - hit_eps  # beams without a return block nothing
     s = scan[None, :] * cos
     d = scan[None, :] * sin

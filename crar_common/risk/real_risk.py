@@ -181,3 +181,22 @@ def real_risk_norm_from_parts(mu_area: float, n_obst: int, min_l: float, cfg: Ri
     """compute_real_risk_norm from eq. (5)-(7)'s scan parts (those of ``jit.observe``)."""
     _, _, _, n_o, _, _, l_leng = _terms_from_parts(mu_area, n_obst, min_l, cfg)
     return min(max(mu_area + l_leng + n_o, 0.0), cfg.risk_max) / cfg.risk_max  # eq. (5), (25)
+
+
+def real_risk_norms_from_parts(parts: np.ndarray, cfg: RiskConfig) -> np.ndarray:
+    """float64[n]: ``real_risk_norm_from_parts`` of each row (mu_area, n_obst, min_l) of
+    float[n, 3], as elementwise float64 operations in the same order, so the same values
+    (tests/test_real_risk_batch.py); one pass for a batch instead of a Python call per robot."""
+    parts = np.asarray(parts, np.float64)
+    mu_area, min_l = parts[:, 0], parts[:, 2]
+    n_c = np.clip(parts[:, 1].astype(np.int64), 1, cfg.n_obst_max)  # eq. (6): n_obst clipped to [1, n_obst_max]
+    n_o = cfg.k_num_base * (1.0 + cfg.k_num_gain * (n_c - 1)) * (n_c - 1)  # k_num_rule(n_c) * (n_c - 1)
+    floor, l_crit = cfg.l_leng_floor, cfg.l_crit
+    m = np.maximum(min_l, floor)
+    k_l = np.where(min_l >= l_crit, 0.0, cfg.k_l_base * (1.0 + cfg.k_l_gain * (l_crit - m) / (l_crit - floor)))
+    l_leng = np.where(k_l > 0.0, k_l / m, 0.0)  # eq. (7)
+    if cfg.l_leng_mode == "reach":
+        reach = np.where(min_l >= cfg.l_reach, 0.0, cfg.l_leng_max * (cfg.l_reach - m) / (cfg.l_reach - floor))
+        l_leng = np.maximum(l_leng, reach)
+    risk_max = cfg.risk_max
+    return np.minimum(np.maximum(mu_area + l_leng + n_o, 0.0), risk_max) / risk_max  # eq. (5), (25)
