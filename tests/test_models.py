@@ -24,6 +24,7 @@ from services.cli import app
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 BUDGET = ROOT / "docs" / "results-data" / "budget-2026-12-21-epyc"
+ABLATIONS = ROOT / "docs" / "results-data" / "ablations-2026-12-21-epyc"
 
 
 def test_profile_of_is_the_training_worlds():
@@ -36,7 +37,7 @@ def test_profile_of_is_the_training_worlds():
 def test_plain_names_are_the_general_models_and_paper_names_the_paper_ones(monkeypatch):
     monkeypatch.chdir(ROOT)
     monkeypatch.delenv("CRAR_MODELS_DIR", raising=False)
-    for name, method, seed in (("crar", "crar", 1), ("td3", "td3", 0)):
+    for name, method, seed in (("crar", "crar", 1), ("td3", "td3", 1)):
         found = find_model(name)
         assert found is not None and found.resolve() == MODELS / name
         meta = read_meta(found)
@@ -56,18 +57,23 @@ def test_plain_names_are_the_general_models_and_paper_names_the_paper_ones(monke
 
 def test_shipped_general_models_are_the_archived_checkpoints():
     """Byte for byte the archived runs' validation-best weights, their cards' numbers the run's."""
-    for name, run, best, episodes, evaluations in (("crar", "crar-s1", 0.81, 1000, 10), ("td3", "td3-s0", 0.65, 739, 7)):
-        meta, src = read_meta(MODELS / name), read_meta(BUDGET / run / "checkpoints" / "best")
+    for name, run, best, episodes, evaluations, at in (("crar", BUDGET / "crar-s1", 0.81, 1000, 10, 600),
+                                                      ("td3", ABLATIONS / "td3-s1", 0.66, 604, 6, 400)):
+        meta, src = read_meta(MODELS / name), read_meta(run / "checkpoints" / "best")
         assert meta["files"]["weights.safetensors"] == src["files"]["weights.safetensors"]
         assert set(meta["files"]) == {"weights.safetensors"}  # inference only: no trainer state
         card = meta["card"]
-        assert card["checkpoint"] == "best" and card["checkpoint_episode"] == 600
+        assert card["checkpoint"] == "best" and card["checkpoint_episode"] == at
         assert card["episodes"] == episodes and card["validation"]["best_sr"] == best
         assert card["validation"]["evaluations"] == evaluations and card["validation"]["scene"] == "validation"
-        unseen = json.loads((BUDGET / run / "eval" / "best_unseen.json").read_text())["aggregate"]
+        unseen = json.loads((run / "eval" / "best_unseen.json").read_text())["aggregate"]
         assert card["test"]["episodes"]["unseen"] == 240 and card["test"]["rows"]["unseen"]["SR"] == unseen["SR"]
         assert f"models/{name} --scene" in (MODELS / name / "MODEL.md").read_text()
     assert read_meta(MODELS / "crar")["card"]["seeds_trained"] == [0, 1]  # seed 1 (0.81) over seed 0 (0.80)
+    td3 = read_meta(MODELS / "td3")["card"]  # seed 1 (0.66) over seeds 0 (0.65) and 2 (0.54)
+    assert td3["seeds_trained"] == [0, 1, 2] and td3["chosen_by"] == "validation"
+    # validations 0.14, 0.53, 0.48, 0.66, 0.59, 0.55 at episodes 100-600: mean 2.95 / 6
+    assert td3["validation"]["mean_sr"] == pytest.approx(2.95 / 6)
     for d in (MODELS / "paper").iterdir():  # the paper models' cards point at their new place
         assert f"--policy models/paper/{d.name} " in (d / "MODEL.md").read_text()
 
@@ -80,7 +86,7 @@ def test_crar_models_lists_both_profiles():
     # model, method, seed, episodes, env steps, train h, val SR, unseen SR, test1 SR, test2 SR, profile
     assert rows["crar"][1:3] == ["crar", "1"] and rows["crar"][3] == "1000" and rows["crar"][6:8] == ["0.81", "0.77"]
     assert rows["crar"][10:] == ["general"]
-    assert rows["td3"][1:4] == ["td3", "0", "739"] and rows["td3"][6:8] == ["0.65", "0.55"]
+    assert rows["td3"][1:4] == ["td3", "1", "604"] and rows["td3"][6:8] == ["0.66", "0.57"]
     assert rows["td3"][10:] == ["general"]
     assert rows["paper/crar"][1:3] == ["crar", "2"] and rows["paper/crar"][6:10] == ["0.90", "-", "0.85", "0.93"]
     assert rows["paper/crar"][10:] == ["paper"]
