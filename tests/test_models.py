@@ -69,7 +69,8 @@ def test_shipped_general_models_are_the_archived_checkpoints():
         unseen = json.loads((run / "eval" / "best_unseen.json").read_text())["aggregate"]
         assert card["test"]["episodes"]["unseen"] == 240 and card["test"]["rows"]["unseen"]["SR"] == unseen["SR"]
         assert f"models/{name} --scene" in (MODELS / name / "MODEL.md").read_text()
-    assert read_meta(MODELS / "crar")["card"]["seeds_trained"] == [0, 1]  # seed 1 (0.81) over seed 0 (0.80)
+    # seed 1 (0.81) over seeds 0 (0.80), 2 (0.77) and 3 (0.75)
+    assert read_meta(MODELS / "crar")["card"]["seeds_trained"] == [0, 1, 2, 3]
     td3 = read_meta(MODELS / "td3")["card"]  # seed 1 (0.66) over seeds 0 (0.65) and 2 (0.54)
     assert td3["seeds_trained"] == [0, 1, 2] and td3["chosen_by"] == "validation"
     # validations 0.14, 0.53, 0.48, 0.66, 0.59, 0.55 at episodes 100-600: mean 2.95 / 6
