@@ -3,8 +3,8 @@
 One control step of CRAR builds the observation (eq. 3, 20-24) and the predictor's robot features,
 runs the real risk (eq. 5-7), the risk predictor's forward (Fig. 2), the score grid (eq. 8-10)
 on the body-free scan (the disc's free length per beam) and the minimum-score path (eq. 11-12)
-on one robot's data: arrays of 3-900 numbers, for which NumPy's per-call cost (about 2-5 us a call, some 150 calls) is most of
-the time. These are the same computations as plain loops, compiled by numba (LLVM) once per
+on one robot's data: arrays of 3-900 numbers, for which NumPy's per-call cost (about 2-5 us a
+call, some 150 calls) is most of the time. These are the same computations as plain loops, compiled by numba (LLVM) once per
 machine and cached beside this file (``cache=True``; a process that finds the cache loads it in
 milliseconds). Hand-written rather than a library: no library computes these equations.
 

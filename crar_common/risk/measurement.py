@@ -139,7 +139,7 @@ def body_free_scan(scan: np.ndarray, radius: float, l_max: float, hit_eps: float
     if radius <= 0.0:
         return scan
     cos, sin = _relative_bearings(len(scan))
-    if jit.ENABLED:  # the same operations as loops (tests/test_jit.py): ~10x quicker for 180 beams
+    if jit.ENABLED:  # the same operations as loops (tests/test_jit.py): 8-20 us for 180 beams, NumPy 250-800
         out = np.empty_like(scan)
         jit.body_free(np.ascontiguousarray(scan), cos, sin, radius * radius, float(radius), l_max - hit_eps, out)
         return out
