@@ -19,28 +19,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
-
 
 def core_cost(reps: int) -> dict[str, float]:
-    from crar_common.acting import SensorInput, act_batch, initial_state
-    from crar_common.models import load_model
+    """ms per robot and step with the correction on, B = 1 and 16 (bench_acting.py's loop)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_acting import worker
 
-    params = load_model("models/paper/crar-s0").params
-    rng = np.random.default_rng(0)
-    scans = rng.uniform(0.3, 3.5, (256, 180)).astype(np.float32)
-    out = {}
-    for b in (1, 16):
-        states = [initial_state(params) for _ in range(b)]
-        runs = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            for k in range(200):
-                xs = [SensorInput(scans[(k + i) % 256], 5.0, 0.3, 0.5, 0.1) for i in range(b)]
-                _, _, states = act_batch(params, states, xs, correct=True)
-            runs.append((time.perf_counter() - t0) / 200 / b * 1e3)
-        out[f"core_ms_per_robot_B{b}"] = statistics.median(runs)
-    return out
+    root = Path(__file__).resolve().parents[1]
+    got = worker(root, root / "models" / "paper" / "crar-s0", 200, reps)
+    return {f"core_ms_per_robot_B{b}": got[f"correct=True B={b}"] / 1e3 for b in (1, 16)}
 
 
 def local_throughput(steps: int, reps: int, utd: float) -> float:

@@ -225,6 +225,8 @@ def decide_batch(params: ActingParams, states: Sequence[RobotState], observation
         proposed[i] = a
     decided = [_decide_one(params, states[i], observations[i], proposed[i], clean.get(i), flags[i],
                            count=given[i] is None) for i in range(n)]
+    if not decided:
+        return [], []
     r = params.cfg.env.robot
     # the executed actions in the networks' space, one elementwise pass for the batch (the same
     # float32 operations, so the same values, as one robot at a time)
