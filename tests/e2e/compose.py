@@ -245,10 +245,14 @@ def main() -> int:
                     "velocity": {"v": 0.0, "omega": 0.0}}
             r = wait("/act with a published model", lambda: (lambda x: x if x.get("model_version") not in (None, 0, "0")
                                                              else None)(get(f"{api}/act", TOKEN, body)), a.timeout)
-            published = learner()["weights_version"]
-            print(f"   /act -> v={r['v']:.3f} omega={r['omega']:.3f} model_version {r['model_version']} "
+            # the served version is one the learner published: its status record (written after the
+            # weights, on its own period) reports it or a later one soon after
+            served = int(r["model_version"])
+            published = wait(f"the learner's status to report version {served}", lambda: (
+                lambda v: v if v >= served else None)(int(learner()["weights_version"])), a.timeout)
+            print(f"   /act -> v={r['v']:.3f} omega={r['omega']:.3f} model_version {served} "
                   f"(learner has published up to {published})")
-            assert 0 < int(r["model_version"]) <= int(published), (r, published)
+            assert served > 0, r
         with st.stage("7 docker kill one actor: training goes on, the actor restarts and rejoins"):
             actors = [cid for cid, v in containers().items() if v.startswith("actor:")]
             victim = actors[0]
