@@ -37,13 +37,19 @@ class RobotConfig:
     n_beams: int = 180  # N_l, Table I
     l_min: float = 0.12  # m, Table I
     l_max: float = 3.5  # m, Table I
-    n_alpha: int = 6  # beams averaged per sector, eq. (3) -> 30 sectors
+    n_alpha: int = 6  # beams per sector, eq. (3) -> 30 sectors (averaged; see sector_pool)
     lidar_noise_std: float = 0.0  # m, optional Gaussian range noise
     # LiDAR frames before t whose sectors also enter s_t (t-1, then t-2): 0 is eq. (26) as written,
     # one scan, so the policy sees no motion; at most 2, the predictor's stack (Sec. IV-A)
     past_frames: int = added_field(0)
+    # how a sector joins its n_alpha beams: "mean" is eq. (3) as written; "min" keeps the nearest
+    # return of each sector (a thin obstacle beside free beams is not averaged away), as public
+    # LiDAR navigation work bins its scans (DRL-robot-navigation takes each bin's minimum)
+    sector_pool: str = added_field("mean")
 
     def __post_init__(self) -> None:
+        if self.sector_pool not in ("mean", "min"):
+            raise ValueError(f"RobotConfig.sector_pool must be 'mean' (eq. 3) or 'min', got {self.sector_pool!r}")
         if not 0 <= self.past_frames <= 2:
             raise ValueError(f"RobotConfig.past_frames must be 0, 1 or 2 (the scan stack holds t-2..t), "
                              f"got {self.past_frames}")

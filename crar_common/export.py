@@ -60,12 +60,12 @@ def export_onnx(checkpoint: str | Path, out_dir: str | Path) -> dict[str, Path]:
         "obs_dim": n_obs, "slots": {name: slot(i, robot) for name, i in
                                     (("rho", RHO), ("phi", PHI), ("v", V), ("omega", OMEGA), ("risk", RISK))},
         "n_sectors": robot.n_sectors, "past_frames": robot.past_frames, "n_alpha": robot.n_alpha,
-        "n_beams": robot.n_beams,
+        "sector_pool": robot.sector_pool, "n_beams": robot.n_beams,
         "l_min": robot.l_min, "l_max": robot.l_max, "rho_max": params.rho_max,
         "v_max": robot.v_max, "omega_max": robot.omega_max, "dt": robot.dt,
         "trusted": list(params.trusted), "state_risk": cfg.variant.state_risk,
         "action": "v = (a[0] + 1) / 2 * v_max; omega = a[1] * omega_max",
-        "observation": "sectors = mean of n_alpha consecutive clipped beams / l_max, for the scan at t, then "
+        "observation": "sectors = the sector_pool ('mean', eq. 3, or 'min') of n_alpha consecutive clipped beams / l_max, for the scan at t, then "
                        "(past_frames of them) at t-1 and t-2, each in its own block of n_sectors; rho' = min(1, rho / rho_max); "
                        "phi' = phi / pi; v' = clip(v / v_max, 0, 1); omega' = clip(omega / omega_max, -1, 1); "
                        "risk' = the farthest trusted horizon's prediction (state_risk 'predicted'), else 0 "

@@ -111,7 +111,7 @@ real_risk_parts = _njit(_real_risk_parts)
 
 
 # ------------------------------------------------------------------ observation, eq. (3), (20)-(24)
-def _observe(raw, l_min, l_max, n_alpha, scalars, rho_max, v_max, omega_max, slots, bearings,
+def _observe(raw, l_min, l_max, n_alpha, pool_min, scalars, rho_max, v_max, omega_max, slots, bearings,
              risk_l_max, hit_eps, two_one_minus_cos, range_jump_abs, breakpoint_rel, scans, obs, feats, parts):
     """acting.core.observe_batch's per-robot NumPy steps as one pass per robot, in the same
     float32 / float64 operations (bit for bit): observation.clip_scan, build_observations (the
@@ -135,11 +135,18 @@ def _observe(raw, l_min, l_max, n_alpha, scalars, rho_max, v_max, omega_max, slo
                 k_min = k
         for j in range(obs.shape[1]):
             obs[b, j] = np.float32(0.0)
-        for j in range(n_l // n_alpha):  # eq. (3): np.add.reduce sums n_alpha < 8 values in order from -0.0
-            acc = np.float32(-0.0)
-            for a in range(n_alpha):
-                acc += scans[b, j * n_alpha + a]
-            m = acc / div
+        for j in range(n_l // n_alpha):
+            if pool_min:  # RobotConfig.sector_pool "min": np.minimum.reduce (NaN wins)
+                m = scans[b, j * n_alpha]
+                for a in range(1, n_alpha):
+                    x = scans[b, j * n_alpha + a]
+                    if x != x or x < m:
+                        m = x
+            else:  # eq. (3): np.add.reduce sums n_alpha < 8 values in order from -0.0
+                acc = np.float32(-0.0)
+                for a in range(n_alpha):
+                    acc += scans[b, j * n_alpha + a]
+                m = acc / div
             m = hi if m > hi else m
             obs[b, j] = m / hi  # eq. (22)
         rho, phi, v, omega = scalars[b, 0], scalars[b, 1], scalars[b, 2], scalars[b, 3]
@@ -401,8 +408,8 @@ def warm_up() -> float:
     body_free(np.full(4, 1.0), np.ones((4, 4)), np.zeros((4, 4)), 0.04, 0.2, 3.0, np.empty(4))
     f = np.float32
     raw = np.full((1, 6), 2.0, f)
-    observe(raw, 0.1, 3.5, 3, np.zeros((1, 4)), 1.0, 1.0, 1.0, np.arange(4), np.zeros(6), 3.5, 1e-3, 0.1, 0.1, 0.1,
-            np.empty((1, 6), f), np.empty((1, 7), f), np.empty((1, 6), f), np.empty((1, 3)))
+    observe(raw, 0.1, 3.5, 3, False, np.zeros((1, 4)), 1.0, 1.0, 1.0, np.arange(4), np.zeros(6), 3.5, 1e-3, 0.1,
+            0.1, 0.1, np.empty((1, 6), f), np.empty((1, 7), f), np.empty((1, 6), f), np.empty((1, 3)))
     w = np.zeros((2, 2), f)
     bias = np.zeros(2, f)
     predict(np.zeros((1, 1, 2), f), np.zeros((1, 2), f), f(1.0), nb, w[:1], bias, nb, w, bias, w, bias, 1,

@@ -188,10 +188,12 @@ def test_a_kernel_without_a_writable_cache_still_compiles(monkeypatch, caplog) -
     assert "without its disk cache" in caplog.text
 
 
-def test_observe_kernel_equals_the_numpy_steps_bit_for_bit() -> None:
+@pytest.mark.parametrize("pool", ["mean", "min"])
+def test_observe_kernel_equals_the_numpy_steps_bit_for_bit(pool: str) -> None:
     """jit.observe (through acting.core._observe_compiled) against clip_scan, build_observations,
     robot_features and compute_real_risk_norm, robot by robot: raw scans below l_min, above l_max,
-    inf; bearings beyond +-pi; speeds beyond the limits; a batch of 7 and a batch of 1."""
+    inf; bearings beyond +-pi; speeds beyond the limits; a batch of 7 and a batch of 1; sectors
+    pooled by their mean (eq. 3) and by their minimum."""
     from crar_common.acting.core import _observe_compiled
     from crar_common.acting.observation import (
         SensorInput,
@@ -200,10 +202,11 @@ def test_observe_kernel_equals_the_numpy_steps_bit_for_bit() -> None:
         robot_features,
     )
     from crar_common.risk.real_risk import compute_real_risk_norm
-    from crar_common.run_config import make_config
+    from crar_common.run_config import build_config
 
-    cfg = make_config("crar")
+    cfg = build_config("crar", {"env": {"robot": {"sector_pool": pool}}})
     robot = cfg.env.robot
+    assert robot.sector_pool == pool
     rng = np.random.default_rng(5)
     raw = np.stack([s + rng.normal(0, 0.2, s.shape).astype(np.float32) for s in scans(7, seed=3)])
     raw[0, :5] = [0.0, -1.0, 0.05, np.inf, 9.0]

@@ -183,7 +183,8 @@ def _observe_compiled(params: ActingParams, raw: np.ndarray,
     feats = np.empty((n, N_FEATS), np.float32)
     parts = np.empty((n, 3))
     rc = cfg.risk
-    jit.observe(np.ascontiguousarray(raw), float(robot.l_min), float(robot.l_max), robot.n_alpha, scalars,
+    jit.observe(np.ascontiguousarray(raw), float(robot.l_min), float(robot.l_max), robot.n_alpha,
+                robot.sector_pool == "min", scalars,
                 float(params.rho_max), float(robot.v_max), float(robot.omega_max), slots, beam_bearings(n_l),
                 float(rc.l_max), float(rc.hit_eps), scan_constant(n_l), float(rc.range_jump_abs),
                 float(rc.breakpoint_rel), scans, obs, feats, parts)

@@ -3,6 +3,7 @@
 Layout of s_t, float32[obs_dim] with obs_dim = n_sectors x (1 + past_frames) + 5 (35 for the
 paper's 180-beam LiDAR averaged over n_alpha = 6 beams, past_frames = 0):
     [SECTORS]  LiDAR sectors, eq. (3): mean of n_alpha consecutive beams, / l_max    in [0, 1]
+               (their minimum with ``RobotConfig.sector_pool = "min"``)
     [PAST]     the same sectors of the scans at t-1, then t-2 (``RobotConfig.past_frames``
                of them, none in eq. 26; the first step of an episode repeats the scan at t)
     [RHO]      rho'   = min(1, distance to goal / rho_max) (eq. 20, 22)              in [0, 1]
@@ -79,12 +80,15 @@ def clip_scan(scan: np.ndarray, robot: RobotConfig) -> np.ndarray:
     return np.minimum(out, np.float32(robot.l_max), out=out)
 
 
-def lidar_sectors(scan: np.ndarray, n_alpha: int, l_max: float) -> np.ndarray:
-    """eq. (3): mean of each run of n_alpha consecutive beams, capped at l_max.
-    scan float[..., N_l] -> float[..., N_l / n_alpha]."""
+def lidar_sectors(scan: np.ndarray, n_alpha: int, l_max: float, pool: str = "mean") -> np.ndarray:
+    """eq. (3): mean of each run of n_alpha consecutive beams, capped at l_max; with pool "min"
+    (``RobotConfig.sector_pool``) the run's minimum instead. scan float[..., N_l] -> float[..., N_l / n_alpha]."""
     s = np.asarray(scan)
+    runs = s.reshape(*s.shape[:-1], -1, n_alpha)
+    if pool == "min":
+        return np.minimum(l_max, np.minimum.reduce(runs, axis=-1))
     # the sum then the division is what ndarray.mean does (bit for bit), without its wrapper's cost
-    sums = np.add.reduce(s.reshape(*s.shape[:-1], -1, n_alpha), axis=-1)
+    sums = np.add.reduce(runs, axis=-1)
     return np.minimum(l_max, sums / n_alpha)
 
 
@@ -97,7 +101,8 @@ def build_observations(scans: np.ndarray, rho: np.ndarray, phi: np.ndarray, v: n
     it they repeat the scan at t (an episode's first step)."""
     n = scans.shape[0]
     obs = np.zeros((n, obs_dim(robot)), np.float32)
-    obs[:, : robot.n_sectors] = lidar_sectors(scans, robot.n_alpha, robot.l_max) / robot.l_max  # eq. (3), (22)
+    obs[:, : robot.n_sectors] = lidar_sectors(scans, robot.n_alpha, robot.l_max,
+                                              robot.sector_pool) / robot.l_max  # eq. (3), (22)
     if robot.past_frames:
         fill_past_sectors(obs, stack if stack is not None else np.repeat(scans[:, None], 3, axis=1), robot)
     for i in range(n):  # python floats per robot: the same rounding for a batch of one or many
@@ -114,7 +119,8 @@ def fill_past_sectors(obs: np.ndarray, stack: np.ndarray, robot: RobotConfig) ->
     clipped scans, oldest first (t-2, t-1, t). Past frame k (1 = t-1) lands in sectors block k."""
     ns = robot.n_sectors
     for k in range(1, robot.past_frames + 1):
-        obs[:, ns * k: ns * (k + 1)] = lidar_sectors(stack[:, -1 - k], robot.n_alpha, robot.l_max) / robot.l_max
+        obs[:, ns * k: ns * (k + 1)] = lidar_sectors(stack[:, -1 - k], robot.n_alpha, robot.l_max,
+                                                     robot.sector_pool) / robot.l_max
 
 
 def build_observation(x: SensorInput, robot: RobotConfig, rho_max: float,
