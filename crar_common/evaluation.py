@@ -41,7 +41,9 @@ class CheckpointPolicy:
     """A trained policy for evaluation: the acting core without exploration or correction
     (the paper evaluates the learned policy alone, Sec. IV-C). Follows the baselines' protocol.
     It runs the same kernels on the same inputs as ``/act``, so both give the same actions.
-    ``path``: anything ``load_model`` takes (a shipped name, a model, checkpoint or run dir)."""
+    ``path``: anything ``load_model`` takes (a shipped name, a model, checkpoint or run dir).
+    ``correct``: Algorithm 1 as a deploy-time shield, as ``/act`` with ``"correct": true`` and a
+    ``reset`` at each episode's start runs it (k_eta re-armed every episode)."""
 
     def __init__(self, path: str | Path, correct: bool = False):
         model = load_model(path)
@@ -52,23 +54,26 @@ class CheckpointPolicy:
         self.agent = CRARAgent(self.params, correction=correct and self.cfg.variant.correction)
         self.correct = correct
         self.meta = meta
-        self.name = f"{self.cfg.variant.name}@{self.path.name}"
+        self.name = f"{self.cfg.variant.name}@{self.path.name}" + ("+RC" if self.agent.state.correction else "")
 
     def reset(self, env) -> None:
-        self.agent.reset()
+        self.agent.reset(rearm=True)  # a deployed robot's new episode; k_eta counts only when correcting
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         o = self.agent.observe(SensorInput.from_info(info))
         return self.agent.act(o, correct=self.correct).action
 
 
-def make_policy(name: str):
+def make_policy(name: str, correct: bool = False):
     """A built-in policy by name (orca, goal, random, stop) or a trained model: anything
-    ``load_model`` takes (a shipped name such as ``crar``, a model, checkpoint or run dir)."""
+    ``load_model`` takes (a shipped name such as ``crar``, a model, checkpoint or run dir);
+    ``correct`` runs a trained model with its correction as a deploy-time shield."""
     if name in BUILTIN:
+        if correct:
+            raise ValueError(f"policy {name!r}: the correction applies to a trained CRAR-family model only")
         return BUILTIN[name]()
     if find_model(name) is not None:
-        return CheckpointPolicy(name)
+        return CheckpointPolicy(name, correct=correct)
     if "/" in name or name.startswith((".", "~")):
         raise ValueError(f"policy {name!r}: no such path (a checkpoint, run or model directory)")
     raise ValueError(f"unknown policy {name!r}: use one of {', '.join(BUILTIN)}, a shipped model or a checkpoint path")

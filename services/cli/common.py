@@ -26,12 +26,12 @@ def scene_or_fail(scene: str) -> None:
         fail(f"--scene: {e}")
 
 
-def policy_or_fail(name: str):
+def policy_or_fail(name: str, correct: bool = False):
     # lazy: crar_common.evaluation (torch, pybullet), adds 2.2 s to crar --help (measured)
     from crar_common.evaluation import make_policy
 
     try:
-        return make_policy(name)
+        return make_policy(name, correct=correct)
     except ValueError as e:
         fail(f"--policy: {e}")
 

@@ -23,18 +23,21 @@ def eval_cmd(
         help="output prefix, writes <out>.json and <out>.csv; default runs/eval/<policy>_<scene>_s<seed>, "
              "<policy> being the policy's name or its path with / as _")] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="no progress bar")] = False,
+    correct: Annotated[bool, typer.Option(
+        "--correct", help="a trained model with its Risk Correction as a deploy-time shield (as /act with "
+                          "\"correct\": true and a reset per episode); the name gets +RC")] = False,
 ) -> None:
     """Evaluate a policy on seeded episodes and print a row in the layout of Table III."""
     # lazy: crar_common.evaluation (torch, pybullet), adds 2.2 s to crar --help (measured)
     from crar_common.evaluation import evaluate, write_results
 
     scene_or_fail(scene)
-    pol = policy_or_fail(policy)
+    pol = policy_or_fail(policy, correct)
     res = evaluate(pol, scene, episodes, seed, config=getattr(pol, "env_config", None), progress=not no_progress)
     name = getattr(pol, "name", policy)
     if out is None:  # named after the run: two checkpoints of different runs never collide
         tag = policy.strip("./").replace("/", "_") if Path(policy).exists() else policy
-        out = Path("runs/eval") / f"{tag}_{Path(scene).stem}_s{seed}"
+        out = Path("runs/eval") / f"{tag}{'_rc' if correct else ''}_{Path(scene).stem}_s{seed}"
     js, cs = write_results(out, name, scene, seed, res)
     typer.echo(format_row(name, Path(scene).stem, res["aggregate"]))
     for key, unit in (("density", "floor blocked"), ("goal_distance", "m to the goal")):
