@@ -143,7 +143,10 @@ SECTIONS = ("env", "risk", "td3", "predictor", "train")  # what a settings file 
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
     "general": {
-        "env": {"rho_max": 10.0},
+        # sector_pool "min": each LiDAR sector its nearest return instead of eq. (3)'s mean; CRAR seeds
+        # 1-3 at 600 episodes, min against mean: validation 0.82 against 0.78 and `unseen` 0.79 against
+        # 0.74 (docs/DECISIONS.md, "the policy's LiDAR sectors")
+        "env": {"rho_max": 10.0, "robot": {"sector_pool": "min"}},
         # utd 0.25: validation SR against training wall time for UTD 1 / 0.5 / 0.25, same seed, on a
         # 2-core CPU (tools/budget_curves.py, docs/DECISIONS.md "Training loop"): the SR follows the
         # env steps, not the updates, and 0.25 takes 4x as many env steps per minute as 1

@@ -37,7 +37,7 @@ def test_profile_of_is_the_training_worlds():
 def test_plain_names_are_the_general_models_and_paper_names_the_paper_ones(monkeypatch):
     monkeypatch.chdir(ROOT)
     monkeypatch.delenv("CRAR_MODELS_DIR", raising=False)
-    for name, method, seed in (("crar", "crar", 1), ("td3", "td3", 1)):
+    for name, method, seed in (("crar", "crar", 3), ("td3", "td3", 1)):
         found = find_model(name)
         assert found is not None and found.resolve() == MODELS / name
         meta = read_meta(found)
@@ -57,7 +57,7 @@ def test_plain_names_are_the_general_models_and_paper_names_the_paper_ones(monke
 
 def test_shipped_general_models_are_the_archived_checkpoints():
     """Byte for byte the archived runs' validation-best weights, their cards' numbers the run's."""
-    for name, run, best, episodes, evaluations, at in (("crar", BUDGET / "crar-s1", 0.81, 1000, 10, 600),
+    for name, run, best, episodes, evaluations, at in (("crar", ABLATIONS / "crar-min-s3", 0.87, 600, 6, 600),
                                                       ("td3", ABLATIONS / "td3-s1", 0.66, 604, 6, 400)):
         meta, src = read_meta(MODELS / name), read_meta(run / "checkpoints" / "best")
         assert meta["files"]["weights.safetensors"] == src["files"]["weights.safetensors"]
@@ -69,8 +69,11 @@ def test_shipped_general_models_are_the_archived_checkpoints():
         unseen = json.loads((run / "eval" / "best_unseen.json").read_text())["aggregate"]
         assert card["test"]["episodes"]["unseen"] == 240 and card["test"]["rows"]["unseen"]["SR"] == unseen["SR"]
         assert f"models/{name} --scene" in (MODELS / name / "MODEL.md").read_text()
-    # seed 1 (0.81) over seeds 0 (0.80), 2 (0.77) and 3 (0.75)
-    assert read_meta(MODELS / "crar")["card"]["seeds_trained"] == [0, 1, 2, 3]
+    # the general profile's LiDAR sectors (their minimum): seed 3 (0.87) over seeds 1 (0.81) and 2 (0.77);
+    # validations 0.34, 0.62, 0.73, 0.80, 0.81, 0.87 at episodes 100-600: mean 4.17 / 6
+    crar = read_meta(MODELS / "crar")
+    assert crar["card"]["seeds_trained"] == [1, 2, 3] and crar["config"]["env"]["robot"]["sector_pool"] == "min"
+    assert crar["card"]["validation"]["mean_sr"] == pytest.approx(4.17 / 6)
     td3 = read_meta(MODELS / "td3")["card"]  # seed 1 (0.66) over seeds 0 (0.65) and 2 (0.54)
     assert td3["seeds_trained"] == [0, 1, 2] and td3["chosen_by"] == "validation"
     # validations 0.14, 0.53, 0.48, 0.66, 0.59, 0.55 at episodes 100-600: mean 2.95 / 6
@@ -85,7 +88,7 @@ def test_crar_models_lists_both_profiles():
     rows = {line.split()[0]: line.split() for line in r.output.splitlines()[1:]}
     assert len(rows) == 2 + 18  # crar, td3; 9 paper-budget models and 9 seed-0 copies
     # model, method, seed, episodes, env steps, train h, val SR, unseen SR, test1 SR, test2 SR, profile
-    assert rows["crar"][1:3] == ["crar", "1"] and rows["crar"][3] == "1000" and rows["crar"][6:8] == ["0.81", "0.77"]
+    assert rows["crar"][1:3] == ["crar", "3"] and rows["crar"][3] == "600" and rows["crar"][6:8] == ["0.87", "0.83"]
     assert rows["crar"][10:] == ["general"]
     assert rows["td3"][1:4] == ["td3", "1", "604"] and rows["td3"][6:8] == ["0.66", "0.57"]
     assert rows["td3"][10:] == ["general"]

@@ -1,6 +1,6 @@
-"""How a LiDAR sector joins its beams (``RobotConfig.sector_pool``): "mean" is eq. (3) as written
-and what every stored config holds (its hash unchanged); "min" keeps each sector's nearest
-return. The env, the acting core (compiled and NumPy) and the README's robot-side ONNX loop
+"""How a LiDAR sector joins its beams (``RobotConfig.sector_pool``): "mean" is eq. (3) as written,
+the field's default and the `paper` profile's (a stored config without the field keeps its hash
+and its mean); "min" keeps each sector's nearest return, the `general` profile's. The env, the acting core (compiled and NumPy) and the README's robot-side ONNX loop
 build the same s_t with either."""
 
 from __future__ import annotations
@@ -37,10 +37,12 @@ def thin_post_scan() -> np.ndarray:
 
 
 def test_stored_configs_keep_mean_and_their_hash_min_changes_it():
-    meta = json.loads((ROOT / "models" / "crar" / "meta.json").read_text())
+    meta = json.loads((ROOT / "models" / "td3" / "meta.json").read_text())
     stored = CRARConfig.from_dict(meta["config"])
     assert stored.env.robot.sector_pool == "mean" and stored.hash == meta["config_hash"]
-    assert pooled("min").hash != pooled("mean").hash == build_config("crar", profile="general").hash
+    assert pooled("mean").hash != pooled("min").hash == build_config("crar", profile="general").hash
+    assert build_config("crar", profile="general").env.robot.sector_pool == "min"  # the profile's choice
+    assert build_config("crar", profile="paper").env.robot.sector_pool == "mean"  # eq. (3) as written
     assert pooled("min").td3.obs_dim == 35  # the same layout
     with pytest.raises(ValueError, match="sector_pool"):
         RobotConfig(sector_pool="max")
