@@ -114,17 +114,35 @@ def latest_valid(directory: Path) -> Path | None:
     return None
 
 
-def resumable(directory: Path, config_hash: str, hint: str = "") -> tuple[Path, dict[str, Any]] | None:
+def config_differences(stored: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
+    """The settings two config dicts (``CRARConfig.to_dict``) disagree on, as "section.field: stored
+    -> current"; a field one of them lacks (added later, so stored only when set) shows as "<default>"."""
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key, "<default>"), current.get(key, "<default>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: {a!r} -> {b!r}")
+    return out
+
+
+def resumable(directory: Path, config_hash: str, hint: str = "",
+              config: dict[str, Any] | None = None) -> tuple[Path, dict[str, Any]] | None:
     """The newest valid checkpoint in ``directory`` and its metadata, or None when there is none.
-    Raises ValueError when it was made under another config (resuming would mix settings)."""
+    Raises ValueError when it was made under another config (resuming would mix settings), naming
+    the settings that differ when ``config`` (this run's, as a dict) is given."""
     path = latest_valid(directory)
     if path is None:
         log.info("no checkpoint in %s: starting fresh", directory)
         return None
     meta = read_meta(path)
     if meta["config_hash"] != config_hash:
+        # through JSON, as the checkpoint's was stored: tuples as lists
+        diff = config_differences(meta.get("config") or {}, json.loads(json.dumps(config))) if config else []
+        what = f" (the checkpoint's -> this run's: {'; '.join(diff)})" if diff else ""
         raise ValueError(f"checkpoint {path} was made with config {meta['config_hash']}, this run is "
-                         f"{config_hash}: refusing to resume with different settings{hint}")
+                         f"{config_hash}{what}: refusing to resume with different settings{hint}")
     return path, meta
 
 

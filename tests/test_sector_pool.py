@@ -124,3 +124,20 @@ def test_readme_robot_loop_follows_sector_pool(tmp_path):
         want = nav.act(scan, 4.0, 0.3, 1.0, 0.2)
         v, omega = ns["step"](scan, 4.0, 0.3, 1.0, 0.2)
         assert abs(v - want.v) <= 1e-5 and abs(omega - want.omega) <= 1e-5
+
+
+def test_resuming_a_run_of_the_other_pool_names_the_setting(tmp_path):
+    """A `general` run started with mean sectors (before the profile took the minimum) does not
+    resume under today's profile, and the refusal says which setting differs."""
+    from crar_common.checkpoint import resumable
+
+    old, new = pooled("mean"), pooled("min")
+    torch.manual_seed(0)
+    pol = InferencePolicy(old.td3, old.predictor, old.env.robot)
+    meta = {"config": old.to_dict(), "config_hash": old.hash, "variant": "crar", "episode": 5, "updates": 0,
+            "env_steps": 0, "weights_version": 1, "sigma_stage": 1, "trusted": [False, False, False]}
+    write_checkpoint(tmp_path, "ckpt-000005", pol.state_dict(), meta)
+    assert resumable(tmp_path, old.hash, config=old.to_dict())[1]["episode"] == 5
+    with pytest.raises(ValueError, match=r"env\.robot\.sector_pool: .*-> 'min'") as e:
+        resumable(tmp_path, new.hash, config=new.to_dict())
+    assert e.value.args[0].count(";") == 0  # nothing else differs

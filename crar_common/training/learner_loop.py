@@ -98,7 +98,8 @@ class LearnerService:
 
     # ------------------------------------------------------------------ resume / checkpoints
     def _resume(self) -> None:
-        found = ckpt.resumable(self.ckpt_dir, self.cfg.hash, " (point CRAR_CHECKPOINT_DIR elsewhere)")
+        found = ckpt.resumable(self.ckpt_dir, self.cfg.hash, " (point CRAR_CHECKPOINT_DIR elsewhere)",
+                               self.cfg.to_dict())
         if found is None:
             return
         path, meta = found
