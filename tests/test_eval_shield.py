@@ -9,21 +9,14 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 
-from crar_common.agents.policy import InferencePolicy
-from crar_common.checkpoint import write_checkpoint
 from crar_common.evaluation import CheckpointPolicy, make_policy
 from crar_common.run_config import build_config
+from tests.checkpoint_support import fresh_checkpoint
 
 
 def checkpoint(tmp_path, variant: str = "crar"):
-    cfg = build_config(variant, profile="general")
-    torch.manual_seed(0)
-    pol = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
-    meta = {"config": cfg.to_dict(), "config_hash": cfg.hash, "variant": variant, "episode": 0, "updates": 0,
-            "env_steps": 0, "weights_version": 1, "sigma_stage": 3, "trusted": [True, True, False]}
-    return write_checkpoint(tmp_path / variant / "checkpoints", "ckpt-000000", pol.state_dict(), meta)
+    return fresh_checkpoint(build_config(variant, profile="general"), tmp_path / variant / "checkpoints")
 
 
 def test_the_shield_is_rearmed_every_episode(tmp_path):

@@ -5,7 +5,6 @@ robot-side ONNX loop; at 0 (every stored config) s_t is eq. (26) as before and h
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +14,9 @@ import torch
 from crar_common.acting import ActingParams, SensorInput, initial_state, observe_batch
 from crar_common.acting.observation import RHO, RISK
 from crar_common.agents.policy import InferencePolicy
-from crar_common.checkpoint import write_checkpoint
 from crar_common.config import RobotConfig
 from crar_common.run_config import CRARConfig, build_config
+from tests.checkpoint_support import fresh_checkpoint, readme_robot_step
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -88,18 +87,11 @@ def test_readme_robot_loop_follows_past_frames(tmp_path):
     from crar_common.export import export_onnx
     from crar_common.navigator import Navigator
 
-    cfg = motion_config(2)
-    torch.manual_seed(1)
-    pol = InferencePolicy(cfg.td3, cfg.predictor, cfg.env.robot)
-    meta = {"config": cfg.to_dict(), "config_hash": cfg.hash, "variant": "crar", "episode": 0, "updates": 0,
-            "env_steps": 0, "weights_version": 1, "sigma_stage": 3, "trusted": [True, True, False]}
-    path = write_checkpoint(tmp_path / "run" / "checkpoints", "ckpt-000000", pol.state_dict(), meta)
+    path = fresh_checkpoint(motion_config(2), tmp_path / "run" / "checkpoints", seed=1)
     out = tmp_path / "onnx"
     export_onnx(path, out)
     assert json.loads((out / "constants.json").read_text())["past_frames"] == 2
-    code = re.search(r"<!-- onnx-loop -->\s*```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S).group(1)
-    ns: dict = {}
-    exec(code.replace('d = "export"', f'd = {str(out)!r}'), ns)  # noqa: S102 - our own README
+    step = readme_robot_step(out)
     nav = Navigator.load(path)
     rng = np.random.default_rng(0)
     scan = rng.uniform(0.3, 3.5, 180).astype(np.float32)
@@ -107,7 +99,7 @@ def test_readme_robot_loop_follows_past_frames(tmp_path):
     for _ in range(12):  # a scene that changes from step to step, so the past blocks matter
         scan = np.clip(scan + rng.normal(0, 0.3, 180), 0.12, 3.5).astype(np.float32)
         want = nav.act(scan, 4.0, 0.3, 1.0, 0.2)
-        v, omega = ns["step"](scan, 4.0, 0.3, 1.0, 0.2)
+        v, omega = step(scan, 4.0, 0.3, 1.0, 0.2)
         assert abs(v - want.v) <= 1e-5 and abs(omega - want.omega) <= 1e-5
         answers.append((want.v, want.omega))
     assert len(set(answers)) > 1

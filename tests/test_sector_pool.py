@@ -6,7 +6,6 @@ build the same s_t with either."""
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +15,9 @@ import torch
 from crar_common.acting import ActingParams, SensorInput, initial_state, observe_batch
 from crar_common.acting.observation import RISK, build_observation
 from crar_common.agents.policy import InferencePolicy
-from crar_common.checkpoint import write_checkpoint
 from crar_common.config import RobotConfig
 from crar_common.run_config import CRARConfig, build_config
+from tests.checkpoint_support import fresh_checkpoint, readme_robot_step
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -104,25 +103,18 @@ def test_readme_robot_loop_follows_sector_pool(tmp_path):
     from crar_common.export import export_onnx
     from crar_common.navigator import Navigator
 
-    cfg = pooled("min")
-    torch.manual_seed(1)
-    pol = InferencePolicy(cfg.td3, cfg.predictor, cfg.env.robot)
-    meta = {"config": cfg.to_dict(), "config_hash": cfg.hash, "variant": "crar", "episode": 0, "updates": 0,
-            "env_steps": 0, "weights_version": 1, "sigma_stage": 3, "trusted": [True, True, False]}
-    path = write_checkpoint(tmp_path / "run" / "checkpoints", "ckpt-000000", pol.state_dict(), meta)
+    path = fresh_checkpoint(pooled("min"), tmp_path / "run" / "checkpoints", seed=1)
     out = tmp_path / "onnx"
     export_onnx(path, out)
     assert json.loads((out / "constants.json").read_text())["sector_pool"] == "min"
-    code = re.search(r"<!-- onnx-loop -->\s*```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S).group(1)
-    ns: dict = {}
-    exec(code.replace('d = "export"', f'd = {str(out)!r}'), ns)  # noqa: S102 - our own README
+    step = readme_robot_step(out)
     nav = Navigator.load(path)
     rng = np.random.default_rng(0)
     for _ in range(8):  # scans with single near beams, where mean and min sectors differ most
         scan = np.full(180, 3.5, np.float32)
         scan[rng.choice(180, 12, replace=False)] = rng.uniform(0.3, 2.0, 12)
         want = nav.act(scan, 4.0, 0.3, 1.0, 0.2)
-        v, omega = ns["step"](scan, 4.0, 0.3, 1.0, 0.2)
+        v, omega = step(scan, 4.0, 0.3, 1.0, 0.2)
         assert abs(v - want.v) <= 1e-5 and abs(omega - want.omega) <= 1e-5
 
 
@@ -132,11 +124,7 @@ def test_resuming_a_run_of_the_other_pool_names_the_setting(tmp_path):
     from crar_common.checkpoint import resumable
 
     old, new = pooled("mean"), pooled("min")
-    torch.manual_seed(0)
-    pol = InferencePolicy(old.td3, old.predictor, old.env.robot)
-    meta = {"config": old.to_dict(), "config_hash": old.hash, "variant": "crar", "episode": 5, "updates": 0,
-            "env_steps": 0, "weights_version": 1, "sigma_stage": 1, "trusted": [False, False, False]}
-    write_checkpoint(tmp_path, "ckpt-000005", pol.state_dict(), meta)
+    fresh_checkpoint(old, tmp_path, name="ckpt-000005", episode=5, sigma_stage=1, trusted=(False, False, False))
     assert resumable(tmp_path, old.hash, config=old.to_dict())[1]["episode"] == 5
     with pytest.raises(ValueError, match=r"env\.robot\.sector_pool: .*-> 'min'") as e:
         resumable(tmp_path, new.hash, config=new.to_dict())
