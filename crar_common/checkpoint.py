@@ -127,11 +127,18 @@ def config_differences(stored: dict[str, Any], current: dict[str, Any], prefix: 
     return out
 
 
+# settings that only say how long a run goes on: a run resumed with more episodes continues the same
+# run (no step of it reads the episode budget; the trainer stops on it), so they may differ on resume
+RUN_LENGTH = ("train.episodes",)
+
+
 def resumable(directory: Path, config_hash: str, hint: str = "",
               config: dict[str, Any] | None = None) -> tuple[Path, dict[str, Any]] | None:
     """The newest valid checkpoint in ``directory`` and its metadata, or None when there is none.
     Raises ValueError when it was made under another config (resuming would mix settings), naming
-    the settings that differ when ``config`` (this run's, as a dict) is given."""
+    the settings that differ when ``config`` (this run's, as a dict) is given. A checkpoint whose
+    config differs from this run's only in the run's length (``RUN_LENGTH``: a run extended to more
+    episodes) resumes."""
     path = latest_valid(directory)
     if path is None:
         log.info("no checkpoint in %s: starting fresh", directory)
@@ -140,6 +147,9 @@ def resumable(directory: Path, config_hash: str, hint: str = "",
     if meta["config_hash"] != config_hash:
         # through JSON, as the checkpoint's was stored: tuples as lists
         diff = config_differences(meta.get("config") or {}, json.loads(json.dumps(config))) if config else []
+        if diff and all(d.split(":", 1)[0] in RUN_LENGTH for d in diff):
+            log.info("resuming %s with another run length (%s)", path, "; ".join(diff))
+            return path, meta
         what = f" (the checkpoint's -> this run's: {'; '.join(diff)})" if diff else ""
         raise ValueError(f"checkpoint {path} was made with config {meta['config_hash']}, this run is "
                          f"{config_hash}{what}: refusing to resume with different settings{hint}")

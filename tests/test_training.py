@@ -174,6 +174,32 @@ def test_resume_continues_identically(tmp_path):
     assert res["aggregate"]["episodes"] == 1
 
 
+def test_a_run_resumed_with_more_episodes_continues_as_one_run(tmp_path):
+    """A run of 2 episodes resumed under a config asking for 4 (only train.episodes differs) goes on
+    to episode 4 exactly as a run that asked for 4 from the start: the episode budget is read by no
+    step, only by the stop."""
+    a = LocalTrainer(tiny_config("crar", episodes=4), tmp_path / "a", save_replay=True, progress=False,
+                     tensorboard=False)
+    a.run()
+    a.close()
+    b = LocalTrainer(tiny_config("crar", episodes=2), tmp_path / "b", save_replay=True, progress=False,
+                     tensorboard=False)
+    b.run()
+    b.close()
+    assert b.episode == 2
+    c = LocalTrainer(tiny_config("crar", episodes=4), tmp_path / "b", resume=True, save_replay=True,
+                     progress=False, tensorboard=False)
+    assert c.episode == 2
+    c.run()
+    c.close()
+    assert c.episode == 4 and a.updates > 0 and (a.env_steps, a.updates) == (c.env_steps, c.updates)
+    np.testing.assert_array_equal(_params(a), _params(c))
+    # the episode budget and another setting: refused, naming both
+    with pytest.raises(ValueError, match=r"train\.episodes: 4 -> 6.*train\.utd"):
+        LocalTrainer(tiny_config("crar", episodes=6, utd=0.5), tmp_path / "b", resume=True, progress=False,
+                     tensorboard=False)
+
+
 def test_resume_refuses_another_config(tmp_path):
     cfg = tiny_config("crar", episodes=2)
     t = LocalTrainer(cfg, tmp_path, progress=False, tensorboard=False)
