@@ -266,3 +266,46 @@ def test_budget_curves_takes_the_validations_out_of_the_training_time(tmp_path):
     rows = curve(m)
     assert [(r["episode"], r["wall_s"], r["train_s"]) for r in rows] == [(10, 10.0, 10.0), (12, 42.0, 12.0)]
     assert first_at(rows, 0.7)["episode"] == 12 and first_at(rows, 0.9) is None
+
+
+def test_policy_variant_target_and_average(tmp_path):
+    """The target actor replaces the policy with the trainer state's actor_target; the average of
+    two checkpoints is their elementwise midpoint; the predictor stays the source's; the result
+    loads as a policy for `crar eval`; checkpoints of two configs refuse to average."""
+    import torch
+    from policy_variant import averaged_policy, main, target_policy
+
+    from crar_common.checkpoint import load_weights, read_meta, write_checkpoint
+    from crar_common.evaluation import make_policy
+    from crar_common.run_config import build_config
+    from tests.checkpoint_support import fresh_checkpoint
+
+    cfg = build_config("crar", {}, profile="general")
+    a = fresh_checkpoint(cfg, tmp_path / "ck", seed=0, name="ckpt-000001")
+    b = fresh_checkpoint(cfg, tmp_path / "ck", seed=1, name="ckpt-000002")
+    wa, wb = load_weights(a), load_weights(b)
+    k = "policy.net.0.weight"
+    assert not torch.equal(wa[k], wb[k])
+
+    avg = averaged_policy([a, b])
+    x, y = wa[k][3, 4].item(), wb[k][3, 4].item()
+    assert avg[k][3, 4].item() == pytest.approx((x + y) / 2, abs=1e-7)
+    assert all(torch.equal(avg[n], wb[n]) for n in wb if not n.startswith("policy."))  # the last one's predictor
+
+    # a trainer state whose target actor is the online actor plus 0.5 everywhere
+    online = {n[len("policy."):]: t for n, t in wa.items() if n.startswith("policy.")}
+    meta = {kk: v for kk, v in read_meta(a).items() if kk not in ("files", "schema", "written_at")}
+    c = write_checkpoint(tmp_path / "ck", "ckpt-000003", dict(wa), meta,
+                         trainer_state={"td3": {"actor_target": {n: t + 0.5 for n, t in online.items()}}})
+    tgt = target_policy(c)
+    assert tgt[k][3, 4].item() == pytest.approx(x + 0.5, abs=1e-6)
+    assert torch.equal(tgt["policy.out.bias"], tgt["policy.net.4.bias"])  # the two names of the output layer
+    with pytest.raises(ValueError, match="no trainer state"):
+        target_policy(a)
+
+    assert main(["average", "--checkpoint", str(a), "--checkpoint", str(b), "--out", str(tmp_path / "avg")]) == 0
+    assert read_meta(tmp_path / "avg")["policy_variant"].startswith("mean policy of")
+    make_policy(str(tmp_path / "avg"))  # loads as any checkpoint
+    other = fresh_checkpoint(build_config("crar", {"env": {"robot": {"sector_pool": "mean"}}}, profile="general"),
+                             tmp_path / "other", name="ckpt-000001")
+    assert main(["average", "--checkpoint", str(a), "--checkpoint", str(other), "--out", str(tmp_path / "x")]) == 2
