@@ -294,8 +294,7 @@ def test_policy_variant_target_and_average(tmp_path):
 
     # a trainer state whose target actor is the online actor plus 0.5 everywhere
     online = {n[len("policy."):]: t for n, t in wa.items() if n.startswith("policy.")}
-    meta = {kk: v for kk, v in read_meta(a).items() if kk not in ("files", "schema", "written_at")}
-    c = write_checkpoint(tmp_path / "ck", "ckpt-000003", dict(wa), meta,
+    c = write_checkpoint(tmp_path / "ck", "ckpt-000003", dict(wa), read_meta(a),
                          trainer_state={"td3": {"actor_target": {n: t + 0.5 for n, t in online.items()}}})
     tgt = target_policy(c)
     assert tgt[k][3, 4].item() == pytest.approx(x + 0.5, abs=1e-6)

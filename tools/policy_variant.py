@@ -22,7 +22,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from crar_common.checkpoint import load_trainer_state, load_weights, read_meta, write_checkpoint  # noqa: E402
 
 PREFIX = "policy."
-_WRITTEN = ("files", "schema", "written_at")  # write_checkpoint sets these anew
 
 
 def _policy_keys(weights: dict[str, torch.Tensor]) -> list[str]:
@@ -57,9 +56,8 @@ def averaged_policy(checkpoints: list[Path]) -> dict[str, torch.Tensor]:
 
 
 def write_variant(weights: dict[str, torch.Tensor], source: Path, out: Path, how: str) -> Path:
-    meta = {k: v for k, v in read_meta(source).items() if k not in _WRITTEN}
-    meta["policy_variant"] = how
-    return write_checkpoint(out.parent, out.name, weights, meta)
+    # write_checkpoint sets the file hashes, schema and time anew
+    return write_checkpoint(out.parent, out.name, weights, {**read_meta(source), "policy_variant": how})
 
 
 def main(argv: list[str] | None = None) -> int:
