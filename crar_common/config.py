@@ -96,10 +96,20 @@ class RewardConfig:
     # something; "bootstrap": the time limit is a truncation (bootstrap) and r_overtime is left
     # out of the learned reward, because the state holds no time (docs/DECISIONS.md).
     overtime: str = "terminal"
+    # not in the paper (a lever for the pedestrians that walk into a robot standing in their way,
+    # docs/DECISIONS.md): a penalty of k_path per step, scaled by how soon a pedestrian on its
+    # current course would touch the robot's body plus path_margin, 1 now to 0 at path_horizon_s
+    # (a time-to-collision under constant velocities). It reads the simulator's true pedestrian
+    # velocities, as a reward may; the policy's state is unchanged. 0 = off (both profiles).
+    k_path: float = added_field(0.0)
+    path_horizon_s: float = added_field(1.5)
+    path_margin: float = added_field(0.3)
 
     def __post_init__(self) -> None:
         if self.overtime not in ("terminal", "bootstrap"):
             raise ValueError("RewardConfig.overtime must be 'terminal' or 'bootstrap'")
+        if self.k_path < 0 or self.path_horizon_s <= 0 or self.path_margin < 0:
+            raise ValueError("RewardConfig: k_path and path_margin must be >= 0, path_horizon_s > 0")
 
 
 @dataclass(frozen=True)

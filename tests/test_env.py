@@ -317,3 +317,38 @@ def test_reward_sparse_and_risk_terms():
     assert t["risk"] == pytest.approx(-math.exp(-2) * 5.0)  # -e^{-sigma} r_risk, eq. (28)
     _, t = compute_reward(RewardInputs(**base, risk_over_steps=2, risk_sigma=2), cfg, robot)
     assert "risk" not in t  # fewer than t_cons = 3 consecutive steps
+
+
+def test_pedestrian_path_term_by_hand():
+    # RewardConfig.k_path: ped from (2, 10) towards +x at 1 m/s, robot standing at (5, 10); reach =
+    # robot 0.2 + margin 0.3 + ped 0.3 = 0.8 m, so contact with the reach at offset 0.8:
+    # t_c = (5 - x_ped) - 0.8, threat = 1 - t_c / 1.5
+    ped = {"route": [[2.0, 10.0], [8.0, 10.0]], "radius": 0.3}
+    cfg = EnvConfig(reward=RewardConfig(k_path=0.5, path_horizon_s=1.5, path_margin=0.3))
+    env = NavEnv(make_scene([], [ped]), cfg)
+    env.reset(seed=0, options={"episode": spec((5.0, 10.0, 0.0), (18.0, 18.0), n_peds=1)})
+    got = {}
+    for k in range(1, 23):
+        *_, info = env.step([0.0, 0.0])
+        got[k] = info["reward_terms"]["pedestrian_path"]
+    assert got[1] == 0.0  # x = 2.1: t_c = 2.1 s, beyond the 1.5 s horizon
+    assert got[10] == pytest.approx(-0.5 * (1.0 - 1.2 / 1.5))  # x = 3: t_c = 1.2 s
+    assert got[20] == pytest.approx(-0.5 * (1.0 - 0.2 / 1.5))  # x = 4: t_c = 0.2 s
+    assert got[22] == pytest.approx(-0.5)  # x = 4.2: within reach now
+    env.close()
+    # a robot driving at 1 m/s (heading +y) 2 m beside a ped walking the same way at 1 m/s: no threat
+    env = NavEnv(make_scene([], [{"route": [[7.0, 2.0], [7.0, 18.0]], "radius": 0.3}]), cfg)
+    env.reset(seed=0, options={"episode": spec((5.0, 2.0, math.pi / 2), (5.0, 18.0), n_peds=1)})
+    for _ in range(5):
+        *_, info = env.step([1.0, 0.0])
+        assert info["reward_terms"]["pedestrian_path"] == 0.0
+    world = env.world  # the ped is at (7, 2.5) walking +y at 1 m/s
+    # head-on, the robot 2 m ahead of it driving -y at 1 m/s: closing at 2 m/s, reach 0.8 m:
+    # 4 t^2 - 8 t + (4 - 0.64) = 0 -> t_c = (4 - 1.6) / 4 = 0.6 s, threat 1 - 0.6 / 1.5
+    assert world.path_threat(7.0, 4.5, 0.0, -1.0, 1.5, 0.3) == pytest.approx(0.6)
+    assert world.path_threat(7.0, 0.5, 0.0, 0.0, 1.5, 0.3) == 0.0  # 2 m behind it, standing: it walks away
+    env.close()
+    # off by default: no term, and the config hash of a config made before it stays
+    _, t = compute_reward(RewardInputs(1.0, 1.0, 0.0, 0.0, 3.5, 3.5, 0.0, 0.0, path_threat=1.0), RewardConfig(),
+                          RobotConfig())
+    assert "pedestrian_path" not in t

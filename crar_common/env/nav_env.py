@@ -118,10 +118,13 @@ class NavEnv(gym.Env):
         arrived = (not collided) and self.rho <= ep.goal_radius
         terminated = collided or arrived
         truncated = (not terminated) and self.steps >= self.max_steps
+        rw = self.cfg.reward
+        threat = (self.world.path_threat(self.x, self.y, v * math.cos(self.yaw), v * math.sin(self.yaw),
+                                         rw.path_horizon_s, rw.path_margin) if rw.k_path > 0.0 else 0.0)
         reward, terms = compute_reward(
             RewardInputs(d_goal=self.rho, d_goal_prev=prev_rho, theta=self.phi, theta_prev=prev_phi,
                          d_obst=self.min_range, d_obst_prev=prev_min, v=v, omega=omega,
-                         collided=collided, arrived=arrived, timed_out=truncated),
+                         collided=collided, arrived=arrived, timed_out=truncated, path_threat=threat),
             self.cfg.reward, r)
         event = "collision" if collided else "success" if arrived else "timeout" if truncated else None
         return self._obs(), reward, terminated, truncated, self._info(event, terms)

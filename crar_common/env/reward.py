@@ -26,6 +26,9 @@ class RewardInputs:
     # None until a risk module exists: the term is then inert.
     risk_over_steps: int | None = None
     risk_sigma: int = 0
+    # how soon a pedestrian on its course would touch the robot (World.path_threat): 1 now, 0 not
+    # within RewardConfig.path_horizon_s; used only when RewardConfig.k_path > 0
+    path_threat: float = 0.0
 
 
 def risk_term(over_steps: int, sigma: int, cfg: RewardConfig) -> float:
@@ -62,4 +65,6 @@ def compute_reward(x: RewardInputs, cfg: RewardConfig, robot: RobotConfig) -> tu
     terms["velocity"] = cfg.k_r * (x.v / robot.v_max) - cfg.k_r * abs(x.omega / robot.omega_max)
     # r_m, eq. (29): slight per-step penalty
     terms["step"] = cfg.r_m
+    if cfg.k_path > 0.0:  # not in the paper: standing or driving in a pedestrian's way (RewardConfig)
+        terms["pedestrian_path"] = -cfg.k_path * x.path_threat
     return float(sum(terms.values())), terms

@@ -245,6 +245,28 @@ class World:
         i = int(np.argmin(d))
         return float(d[i]) - self.robot.radius, self._all_names[i]
 
+    def path_threat(self, x: float, y: float, vx: float, vy: float, horizon_s: float, margin: float) -> float:
+        """How soon a pedestrian keeping its velocity would touch the robot's disc (radius plus
+        ``margin``) while the robot keeps (vx, vy): max over pedestrians of 1 - t_c / horizon_s,
+        1 when already within reach, 0 when none would within ``horizon_s`` (RewardConfig.k_path).
+        t_c is the first root of |r + w t| = R, r the pedestrian's offset, w its relative velocity."""
+        if len(self.peds) == 0:
+            return 0.0
+        r = self.ped_pos - (x, y)
+        w = self.ped_vel - (vx, vy)
+        reach = self.robot.radius + margin + self._ped_radii
+        rr = np.einsum("ij,ij->i", r, r) - reach * reach  # > 0: not yet within reach
+        if (rr <= 0.0).any():
+            return 1.0
+        rw = np.einsum("ij,ij->i", r, w)
+        ww = np.einsum("ij,ij->i", w, w)
+        disc = rw * rw - ww * rr
+        closing = (rw < 0.0) & (disc >= 0.0) & (ww > 0.0)
+        if not closing.any():
+            return 0.0
+        t_c = (-rw[closing] - np.sqrt(disc[closing])) / ww[closing]
+        return float(max(0.0, 1.0 - float(t_c.min()) / horizon_s))
+
     def close(self) -> None:
         if self.client is not None and p.isConnected(self.client):
             p.disconnect(physicsClientId=self.client)
