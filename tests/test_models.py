@@ -37,7 +37,7 @@ def test_profile_of_is_the_training_worlds():
 def test_plain_names_are_the_general_models_and_paper_names_the_paper_ones(monkeypatch):
     monkeypatch.chdir(ROOT)
     monkeypatch.delenv("CRAR_MODELS_DIR", raising=False)
-    for name, method, seed in (("crar", "crar", 3), ("td3", "td3", 1)):
+    for name, method, seed in (("crar", "crar", 3), ("td3", "td3", 3)):
         found = find_model(name)
         assert found is not None and found.resolve() == MODELS / name
         meta = read_meta(found)
@@ -58,7 +58,7 @@ def test_plain_names_are_the_general_models_and_paper_names_the_paper_ones(monke
 def test_shipped_general_models_are_the_archived_checkpoints():
     """Byte for byte the archived runs' validation-best weights, their cards' numbers the run's."""
     for name, run, best, episodes, evaluations, at in (("crar", ABLATIONS / "crar-min-s3", 0.87, 600, 6, 600),
-                                                      ("td3", ABLATIONS / "td3-s1", 0.66, 604, 6, 400)):
+                                                      ("td3", ABLATIONS / "td3-min-s3", 0.81, 600, 6, 500)):
         meta, src = read_meta(MODELS / name), read_meta(run / "checkpoints" / "best")
         assert meta["files"]["weights.safetensors"] == src["files"]["weights.safetensors"]
         assert set(meta["files"]) == {"weights.safetensors"}  # inference only: no trainer state
@@ -74,10 +74,13 @@ def test_shipped_general_models_are_the_archived_checkpoints():
     crar = read_meta(MODELS / "crar")
     assert crar["card"]["seeds_trained"] == [1, 2, 3] and crar["config"]["env"]["robot"]["sector_pool"] == "min"
     assert crar["card"]["validation"]["mean_sr"] == pytest.approx(4.17 / 6)
-    td3 = read_meta(MODELS / "td3")["card"]  # seed 1 (0.66) over seeds 0 (0.65) and 2 (0.54)
-    assert td3["seeds_trained"] == [0, 1, 2] and td3["chosen_by"] == "validation"
-    # validations 0.14, 0.53, 0.48, 0.66, 0.59, 0.55 at episodes 100-600: mean 2.95 / 6
-    assert td3["validation"]["mean_sr"] == pytest.approx(2.95 / 6)
+    # TD3 with the same sectors: seed 3 (0.81) over seeds 1 (0.70) and 2 (0.61)
+    td3_meta = read_meta(MODELS / "td3")
+    td3 = td3_meta["card"]
+    assert td3["seeds_trained"] == [1, 2, 3] and td3["chosen_by"] == "validation"
+    assert td3_meta["config"]["env"]["robot"]["sector_pool"] == "min"
+    # validations 0.22, 0.43, 0.70, 0.78, 0.81, 0.73 at episodes 100-600: mean 3.67 / 6
+    assert td3["validation"]["mean_sr"] == pytest.approx(3.67 / 6)
     for d in (MODELS / "paper").iterdir():  # the paper models' cards point at their new place
         assert f"--policy models/paper/{d.name} " in (d / "MODEL.md").read_text()
 
@@ -90,7 +93,7 @@ def test_crar_models_lists_both_profiles():
     # model, method, seed, episodes, env steps, train h, val SR, unseen SR, test1 SR, test2 SR, profile
     assert rows["crar"][1:3] == ["crar", "3"] and rows["crar"][3] == "600" and rows["crar"][6:8] == ["0.87", "0.83"]
     assert rows["crar"][10:] == ["general"]
-    assert rows["td3"][1:4] == ["td3", "1", "604"] and rows["td3"][6:8] == ["0.66", "0.57"]
+    assert rows["td3"][1:4] == ["td3", "3", "600"] and rows["td3"][6:8] == ["0.81", "0.71"]
     assert rows["td3"][10:] == ["general"]
     assert rows["paper/crar"][1:3] == ["crar", "2"] and rows["paper/crar"][6:10] == ["0.90", "-", "0.85", "0.93"]
     assert rows["paper/crar"][10:] == ["paper"]
