@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -348,7 +350,15 @@ def test_pedestrian_path_term_by_hand():
     assert world.path_threat(7.0, 4.5, 0.0, -1.0, 1.5, 0.3) == pytest.approx(0.6)
     assert world.path_threat(7.0, 0.5, 0.0, 0.0, 1.5, 0.3) == 0.0  # 2 m behind it, standing: it walks away
     env.close()
-    # off by default: no term, and the config hash of a config made before it stays
+    # off by default: no term, and a config stored before the field keeps its hash (models/crar)
     _, t = compute_reward(RewardInputs(1.0, 1.0, 0.0, 0.0, 3.5, 3.5, 0.0, 0.0, path_threat=1.0), RewardConfig(),
                           RobotConfig())
     assert "pedestrian_path" not in t
+    from crar_common.run_config import CRARConfig
+
+    meta = json.loads((Path(__file__).resolve().parents[1] / "models" / "crar" / "meta.json").read_text())
+    assert "k_path" not in meta["config"]["env"]["reward"]
+    stored = CRARConfig.from_dict(meta["config"])
+    assert stored.hash == meta["config_hash"]
+    assert CRARConfig.from_dict({**meta["config"], "env": {**meta["config"]["env"], "reward": {
+        **meta["config"]["env"]["reward"], "k_path": 0.5}}}).hash != meta["config_hash"]
