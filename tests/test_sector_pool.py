@@ -36,7 +36,7 @@ def thin_post_scan() -> np.ndarray:
 
 
 def test_stored_configs_keep_mean_and_their_hash_min_changes_it():
-    meta = json.loads((ROOT / "models" / "td3" / "meta.json").read_text())
+    meta = json.loads((ROOT / "models" / "paper" / "td3" / "meta.json").read_text())  # stored before the field
     stored = CRARConfig.from_dict(meta["config"])
     assert stored.env.robot.sector_pool == "mean" and stored.hash == meta["config_hash"]
     assert pooled("mean").hash != pooled("min").hash == build_config("crar", profile="general").hash
