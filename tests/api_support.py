@@ -54,13 +54,15 @@ def make_trusted_ckpt(run_dir: Path, root: Path) -> Path:
 
 class LiveServer:
     """create_app(settings) under uvicorn in a background thread, on a free port, with the HTTP
-    protocol ``crar api`` serves with."""
+    protocol ``crar api`` serves with (``http``: another of uvicorn's, e.g. "h11", whose /act
+    requests go through the app's ASGI path)."""
 
-    def __init__(self, **settings) -> None:
+    def __init__(self, http: str = "auto", **settings) -> None:
         self.settings = APISettings(**settings)
         self.app = create_app(self.settings)
         self.port = free_port()
-        self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port, http=http_protocol(),
+        self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port,
+                                                    http=http_protocol(http, self.app),
                                                     log_level="warning", access_log=False))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.url = f"http://127.0.0.1:{self.port}"

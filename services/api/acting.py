@@ -151,13 +151,18 @@ class Batcher:
         self._on_batch = on_batch
 
     async def submit(self, items: list[StepInput]) -> list[StepResult]:
+        return await self.enqueue(items)
+
+    def enqueue(self, items: list[StepInput]) -> asyncio.Future:
+        """The future of the steps' results, stepped with whatever else is pending at the end of
+        this event-loop turn (on the loop's thread)."""
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
         self._pending.append((items, fut))
         if not self._scheduled:
             self._scheduled = True
             loop.call_soon(self._flush)
-        return await fut
+        return fut
 
     def _take(self) -> list[tuple[list[StepInput], asyncio.Future]]:
         taken, n = [], 0

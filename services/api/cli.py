@@ -54,8 +54,9 @@ def limit_math_threads() -> None:
 
 def main(host: str = "127.0.0.1", port: int = 8000, http: str = "auto", loop: str = "auto", **flags) -> int:
     """Serve until stopped. ``http`` / ``loop``: uvicorn's implementations ("auto": httptools,
-    each response in one write (services.api.server), and uvloop when installed, else h11 and
-    asyncio); ``flags``: settings, as ``build_settings`` takes."""
+    /act answered in the protocol and each response in one write (services.api.server), and
+    uvloop when installed, else h11 and asyncio); ``flags``: settings, as ``build_settings``
+    takes."""
     limit_math_threads()
     # imported here, not at the top: they load NumPy, whose OpenBLAS reads its thread count once,
     # when it loads (limit_math_threads must come first); and `crar`, which imports this module
@@ -75,7 +76,8 @@ def main(host: str = "127.0.0.1", port: int = 8000, http: str = "auto", loop: st
 
     torch.set_num_threads(1)  # torch only loads weights here; keep its pool from competing
 
-    uvicorn.run(create_app(settings), host=host, port=port, http=http_protocol(http), loop=loop,
+    app = create_app(settings)
+    uvicorn.run(app, host=host, port=port, http=http_protocol(http, app), loop=loop,
                 log_level=settings.log_level.lower(),
                 access_log=False, server_header=False, timeout_keep_alive=15)
     return 0

@@ -1,12 +1,16 @@
 """``/act`` and ``/act/batch``: one control step for one robot, or for many.
 
-The hot path. ``APIMiddleware`` (``services.api.telemetry``) answers ``POST /act`` and
-``POST /act/batch`` itself through ``DIRECT``, once it has the whole body: one call of
-``answer_act`` / ``answer_batch``, not FastAPI's routing, dependency solving and exception
-middleware, which took more of the server's time per call than the acting core, profiled. The
-answers are the ones the routes below give (the same functions; the routes document the
-operations in the OpenAPI schema, request-body components added in ``app.py``): the same auth,
-401 / 422 / 503 bodies and headers.
+The hot path. Each route is a ``Route`` of two halves around the batched step: ``items``
+(auth, then the body parsed into steps, or an answer without a step: 401, 422) and ``answer``
+(the steps' results as JSON). ``crar api``'s HTTP protocol (``services.api.server``) runs them
+itself for a request on an idle connection, with no ASGI cycle; under any other server, and for
+a request pipelined behind another, ``APIMiddleware`` (``services.api.telemetry``) answers
+``POST /act`` and ``POST /act/batch`` through ``DIRECT`` once it has the whole body: one await
+of the ``Route``, not FastAPI's routing, dependency solving and exception middleware, which
+took more of the server's time per call than the acting core, profiled. The answers are the
+ones the routes below give (the same functions; the routes document the operations in the
+OpenAPI schema, request-body components added in ``app.py``): the same auth, 401 / 422 / 503
+bodies and headers.
 
 A ``/act/batch`` body whose robots are all in the common form (``scan`` of 180 numbers, a polar
 goal, a velocity, optional ``correct`` / ``reset``) is parsed with orjson and checked by hand,
@@ -65,20 +69,13 @@ class Answer(NamedTuple):
 
 
 _UNAUTHORIZED = Answer(401, dumps({"detail": "missing or wrong bearer token"}), ((b"www-authenticate", b"Bearer"),))
-_NOT_READY = Answer(503, dumps({"detail": "no model loaded yet"}))
+NOT_READY = Answer(503, dumps({"detail": "no model loaded yet"}))
 
 
 def _body(model: type[BaseModel]) -> dict:
     return {"requestBody": {"required": True, "content": {"application/json": {
         "schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}},
         "security": [{"HTTPBearer": []}]}
-
-
-def _authorized(scope, state: AppState) -> bool:
-    for k, v in scope["headers"]:
-        if k == b"authorization":
-            return bearer_ok(v.decode("latin-1"), state.settings.token)
-    return bearer_ok("", state.settings.token)
 
 
 def _parse(body: bytes, model: type[BaseModel]):
@@ -206,23 +203,26 @@ def _robot(state: AppState) -> RobotConfig | None:
     return None if m is None else m.cfg.env.robot
 
 
-async def answer_act(scope, body: bytes) -> Answer:
-    state: AppState = scope["app"].state.crar
-    if not _authorized(scope, state):  # auth before validation: nothing about the schema leaks
+def _authorized(headers, state: AppState) -> bool:
+    for k, v in headers:
+        if k == b"authorization":
+            return bearer_ok(v.decode("latin-1"), state.settings.token)
+    return bearer_ok("", state.settings.token)
+
+
+def act_items(state: AppState, headers, body: bytes) -> Answer | list[StepInput]:
+    """``POST /act`` up to the step: the steps to take, or the answer (401, 422) without one."""
+    if not _authorized(headers, state):  # auth before validation: nothing about the schema leaks
         return _UNAUTHORIZED
     req = _parse(body, ActRequest)  # one robot: pydantic is the quicker here (see the module doc)
     if isinstance(req, Answer):
         return req
-    try:
-        res = await state.batcher.submit([_step_input(req, state.settings.correct_default, _robot(state))])
-    except ModelNotReady:
-        return _NOT_READY
-    return Answer(200, dumps(res[0].as_dict()))
+    return [_step_input(req, state.settings.correct_default, _robot(state))]
 
 
-async def answer_batch(scope, body: bytes) -> Answer:
-    state: AppState = scope["app"].state.crar
-    if not _authorized(scope, state):
+def batch_items(state: AppState, headers, body: bytes) -> Answer | list[StepInput]:
+    """``POST /act/batch`` up to the step: the steps to take, or the answer (401, 422) without one."""
+    if not _authorized(headers, state):
         return _UNAUTHORIZED
     s = state.settings
     items = _fast_batch(body, s.correct_default)
@@ -239,11 +239,39 @@ async def answer_batch(scope, body: bytes) -> Answer:
     if items is None:
         robot = _robot(state)
         items = [_step_input(r, s.correct_default, robot) for r in robots]
-    try:
-        res = await state.batcher.submit(items)
-    except ModelNotReady:
-        return _NOT_READY
-    return Answer(200, dumps({"results": [r.as_dict() for r in res]}))
+    return items
+
+
+def act_answer(results: list) -> Answer:
+    return Answer(200, dumps(results[0].as_dict()))
+
+
+def batch_answer(results: list) -> Answer:
+    return Answer(200, dumps({"results": [r.as_dict() for r in results]}))
+
+
+
+class Route(NamedTuple):
+    """An /act route in two halves around the batched step: ``items(state, headers, body)`` gives
+    the steps or an answer without one, ``answer(results)`` the answer of the steps taken."""
+
+    items: object
+    answer: object
+
+    async def __call__(self, scope, body: bytes) -> Answer:
+        state: AppState = scope["app"].state.crar
+        items = self.items(state, scope["headers"], body)
+        if isinstance(items, Answer):
+            return items
+        try:
+            res = await state.batcher.submit(items)
+        except ModelNotReady:
+            return NOT_READY
+        return self.answer(res)
+
+
+answer_act = Route(act_items, act_answer)
+answer_batch = Route(batch_items, batch_answer)
 
 
 DIRECT = {"/act": answer_act, "/act/batch": answer_batch}  # POST path -> answer, for APIMiddleware
