@@ -11,8 +11,9 @@ every connection has its response. Compared, on the same app and model:
   * ``plain``: the plain FastAPI anchor of ``bench/bench_api.py`` (the same request schema,
     answering constants) under uvicorn's httptools protocol;
   * ``act_many``: ``Navigator.act_many`` of the same 16 robots, per robot.
-Medians over ``--repeats`` x ``--rounds`` rounds, each round running every case once in turn (so a
-drift of the machine's speed meets them all); microseconds per call.
+Medians over ``--repeats`` x ``--rounds`` rounds, each round running every case once, in an order
+that rotates from round to round (so a drift of the machine's speed meets them all, and no case
+always follows the same one); microseconds per call.
 What ``bench/bench_api.py`` adds on top (the kernel's socket work, the client's CPU on the same
 cores) is the same for every protocol.
 """
@@ -137,12 +138,18 @@ async def run(args) -> None:
         for r in range(20):  # warm-up
             for case in cases.values():
                 await case(r)
-        # every case once a round, in turn, so a drift of the machine's speed meets all of them
-        res: dict[str, list[float]] = {k: [] for k in (*cases, "act_many(16)")}
+            act_many(r)
+        # every case once a round, so a drift of the machine's speed meets all of them; the order
+        # rotates from round to round, so no case always runs with the caches the one before it
+        # left (the plain app's, or the same model's)
+        cases["act_many(16)"] = act_many
+        names = list(cases)
+        res: dict[str, list[float]] = {k: [] for k in names}
         for r in range(args.repeats * args.rounds):
-            for name, case in cases.items():
-                res[name].append(await case(r))
-            res["act_many(16)"].append(act_many(r))
+            for j in range(len(names)):
+                name = names[(r + j) % len(names)]
+                out = cases[name](r)
+                res[name].append(await out if asyncio.iscoroutine(out) else out)
         res["act_many"] = [x / 16 for x in res["act_many(16)"]]
     med = {k: statistics.median(v) for k, v in res.items()}
     print(f"server work per call in process, medians of {args.repeats * args.rounds} rounds (us); "
