@@ -13,8 +13,16 @@ from typing import Any, get_type_hints
 from pydantic import TypeAdapter, ValidationError
 
 from crar_common.agents.config import PredictorConfig, TD3Config
-from crar_common.config import EnvConfig, config_hash, from_dict, register_config, to_dict
+from crar_common.config import (
+    EnvConfig,
+    added_field,
+    config_hash,
+    from_dict,
+    register_config,
+    to_dict,
+)
 from crar_common.risk.config import RiskConfig
+from crar_common.scenes.families import TRAINING_SPEC
 
 
 @register_config
@@ -70,6 +78,25 @@ class TrainConfig:
     checkpoint_every: int = 25  # episodes
     keep_last: int = 3
     torch_threads: int = 2
+    # a curriculum on the generated training worlds' density (docs/DECISIONS.md): over an actor's
+    # first density_ramp_episodes episodes the upper bound of the blocked floor share a world is
+    # drawn with rises linearly from density_ramp_start to the spec's own (20 %); 0 = off
+    density_ramp_episodes: int = added_field(0)
+    density_ramp_start: float = added_field(0.06)
+
+    def density_max(self, episode: int) -> float | None:
+        """The cap on a drawn training world's density in an actor's episode ``episode``
+        (0-based), or None when there is no curriculum or it has ended."""
+        if self.density_ramp_episodes <= 0 or episode >= self.density_ramp_episodes:
+            return None
+        hi = TRAINING_SPEC.density[1]
+        lo = min(self.density_ramp_start, hi)
+        return lo + (hi - lo) * episode / self.density_ramp_episodes
+
+    def __post_init__(self) -> None:
+        if self.density_ramp_episodes < 0 or not 0.0 < self.density_ramp_start <= TRAINING_SPEC.density[1]:
+            raise ValueError(f"TrainConfig: density_ramp_episodes must be >= 0 and density_ramp_start in "
+                             f"(0, {TRAINING_SPEC.density[1]}]")
 
 
 @register_config

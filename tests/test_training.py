@@ -417,3 +417,27 @@ def test_fleet_episodes_skip_a_malformed_validation_record(tmp_path):
     log.close()
     rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert rows[0] == {"eval": {"episode": 3, "SR": 0.5}} and rows[1]["episode"] == 1 and len(rows) == 2
+
+
+def test_the_actor_draws_its_training_worlds_under_the_density_curriculum():
+    from crar_common.scenes import families as F
+    from crar_common.training.actor_loop import ActorWorker, train_episode_seed
+    from crar_common.transport.replay import InMemoryReplay
+    from crar_common.transport.weights import InMemoryWeightStore
+
+    cfg = tiny_config("td3", scene="generated", density_ramp_episodes=4, density_ramp_start=0.05)
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rho_max=10.0))
+    worker = ActorWorker(cfg, 1, InMemoryReplay(100), InMemoryWeightStore(cfg.hash))
+    fam = F.FAMILIES["generated"]
+    try:
+        for episode, cap in ((0, 0.05), (2, 0.125), (4, None)):  # 0.05 + 0.15 * episode / 4, then none
+            worker.stats.episodes = episode
+            worker._begin_episode()
+            seed = train_episode_seed(cfg.train.seed, 1, episode)
+            assert worker.env.scene == F.drawn_world(fam, seed, density_max=cap)
+            if cap is not None:
+                assert worker.env.scene.extra["generated"]["target_density"] <= cap + 1e-9
+    finally:
+        worker.env.close()
+    with pytest.raises(ValueError, match="density curriculum needs drawn training worlds"):
+        ActorWorker(tiny_config("td3", density_ramp_episodes=4), 0, InMemoryReplay(100), InMemoryWeightStore(cfg.hash))

@@ -128,6 +128,48 @@ def test_generated_family_draws_a_world_per_episode_from_the_seed():
         env.close()
 
 
+def test_density_curriculum_caps_by_hand():
+    from crar_common.run_config import TrainConfig
+
+    t = TrainConfig(density_ramp_episodes=300, density_ramp_start=0.06)
+    # 0.06 -> 0.20 linearly over episodes 0-299, then the spec's own range (None)
+    assert t.density_max(0) == pytest.approx(0.06)
+    assert t.density_max(150) == pytest.approx(0.13)
+    assert t.density_max(299) == pytest.approx(0.06 + 0.14 * 299 / 300)
+    assert t.density_max(300) is None and t.density_max(5000) is None
+    assert TrainConfig().density_max(0) is None  # off by default
+    with pytest.raises(ValueError, match="density_ramp"):
+        TrainConfig(density_ramp_episodes=-1)
+    with pytest.raises(ValueError, match="density_ramp"):
+        TrainConfig(density_ramp_start=0.5)
+
+
+def test_a_capped_world_is_no_denser_and_the_uncapped_one_unchanged():
+    fam = F.FAMILIES["generated"]
+    for seed in range(6):
+        capped = F.drawn_world(fam, seed, density_max=0.05)
+        # the drawn target is at most the cap; placing stops at the first item past it, whose
+        # footprint (a row of up to three 12 x 1.2 m racks) may overshoot a 20 x 30 m floor by <= 7 %
+        assert capped.extra["generated"]["target_density"] <= 0.05 + 1e-9
+        assert capped.extra["generated"]["density"] <= 0.05 + 0.075
+        assert F.drawn_world(fam, seed) == F.drawn_world(fam, seed, density_max=None)
+        assert F.drawn_world(fam, seed) == F.drawn_world(fam, seed, density_max=0.2)  # the spec's own cap
+    env = NavEnv("generated", EnvConfig(rho_max=10.0))
+    try:
+        env.reset(seed=3, options={"density_max": 0.05})
+        assert env.scene == F.drawn_world(fam, 3, density_max=0.05)
+        env.reset(seed=3, options={"density_max": 0.05, "index": 1})
+        assert env.scene == F.drawn_world(fam, 3, density_max=0.05)
+    finally:
+        env.close()
+    env = NavEnv("unseen", EnvConfig(rho_max=10.0))
+    try:  # a frozen family's worlds never change
+        env.reset(seed=0, options={"index": 2, "density_max": 0.05})
+        assert env.scene == F.frozen_worlds("unseen")[2]
+    finally:
+        env.close()
+
+
 def test_a_family_needs_a_fixed_goal_scale():
     with pytest.raises(ValueError, match="rho_max"):
         NavEnv("generated", EnvConfig(rho_max=0.0))

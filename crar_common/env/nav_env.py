@@ -71,8 +71,9 @@ class NavEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         if self.worlds is not None:  # the episode's world: from the reset seed, or world `index`
+            # (options "density_max": a drawn world's cap on the blocked floor share, a curriculum)
             scene = self.worlds.scene(seed if seed is not None else int(self.np_random.integers(2**62)),
-                                      options.get("index"))
+                                      options.get("index"), options.get("density_max"))
             if scene is not self.scene:
                 self.scene = scene
                 self.world.load(scene)

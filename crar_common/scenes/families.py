@@ -19,7 +19,7 @@ from __future__ import annotations
 import gzip
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
 
@@ -64,10 +64,15 @@ def world_seed(family: Family, k: int) -> int:
     return 4 * int(k) + family.family_id
 
 
-def drawn_world(family: Family, reset_seed: int) -> Scene:
-    """The world of an episode reset with ``reset_seed`` (the training family)."""
+def drawn_world(family: Family, reset_seed: int, density_max: float | None = None) -> Scene:
+    """The world of an episode reset with ``reset_seed`` (the training family). ``density_max``
+    caps the blocked floor share it is drawn with (a curriculum, ``TrainConfig.density_max``)."""
     k = int(np.random.SeedSequence([int(reset_seed), 0x3A7]).generate_state(2, np.uint64)[0] >> np.uint64(3))
-    return generate_world(world_seed(family, k), family.spec, name=f"{family.name}-{k}")
+    spec = family.spec
+    if density_max is not None and density_max < spec.density[1]:
+        lo = min(spec.density[0], density_max)
+        spec = replace(spec, density=(lo, max(lo, float(density_max))))
+    return generate_world(world_seed(family, k), spec, name=f"{family.name}-{k}")
 
 
 def build_frozen(name: str) -> list[Scene]:
@@ -118,12 +123,14 @@ class WorldSource:
         self.family = FAMILIES[name]
         self.name = name
 
-    def scene(self, reset_seed: int | None, index: int | None = None) -> Scene:
+    def scene(self, reset_seed: int | None, index: int | None = None, density_max: float | None = None) -> Scene:
+        """A frozen family's world ``index`` (else ``reset_seed``), or a drawn family's world of
+        ``reset_seed``, capped at ``density_max`` (frozen worlds are never changed: ignored)."""
         if self.family.size:
             worlds = frozen_worlds(self.name)
             k = index if index is not None else (reset_seed or 0)
             return worlds[int(k) % len(worlds)]
-        return drawn_world(self.family, 0 if reset_seed is None else reset_seed)
+        return drawn_world(self.family, 0 if reset_seed is None else reset_seed, density_max)
 
     def first(self) -> Scene:
         """A representative world: world 0 (frozen) or the world of reset seed 0 (drawn)."""

@@ -92,6 +92,10 @@ class ActorWorker:
         self.progress, self.max_ahead = progress, max_ahead
         self.throttled_s = 0.0
         self.env = NavEnv(cfg.train.scene, cfg.env)
+        if cfg.train.density_ramp_episodes and (self.env.worlds is None or self.env.worlds.family.size):
+            self.env.close()
+            raise ValueError(f"train.density_ramp_episodes: a density curriculum needs drawn training worlds "
+                             f"(scene 'generated'), not {cfg.train.scene!r}")
         self.policy = InferencePolicy(cfg.td3, cfg.predictor if cfg.variant.predictor else None, cfg.env.robot)
         self.params = ActingParams.from_policy(cfg, self.policy, rho_max=self.env.rho_max)
         self.state = initial_state(self.params)
@@ -250,8 +254,10 @@ class ActorWorker:
         return self.stats
 
     def _begin_episode(self) -> None:
+        cap = self.cfg.train.density_max(self.stats.episodes)  # the density curriculum, if any
         obs, info = self.env.reset(seed=train_episode_seed(self.cfg.train.seed, self.actor_id, self.stats.episodes,
-                                                           self.incarnation))
+                                                           self.incarnation),
+                                   options=None if cap is None else {"density_max": cap})
         self.state = self.state.new_episode()
         (self._o,), (self.state,) = observe_batch(self.params, [self.state], [SensorInput.from_info(info)])
         self._episode_acc = {"return": 0.0, "steps": 0, "corrected": 0, "gap_v": [], "gap_w": [], "agreed": [],
