@@ -202,6 +202,33 @@ def test_render_legend_names_everything_drawn_with_a_scale_bar(tmp_path):
     plt.close(fig)
 
 
+def test_render_draws_a_world_of_a_family_as_crar_eval_runs_it(tmp_path, monkeypatch):
+    """``crar render --scene unseen --index 7 --policy goal``: world 7 of the frozen benchmark and the
+    episode crar eval runs in it (the same start, goal and outcome)."""
+    from typer.testing import CliRunner
+
+    import crar_common.render as render
+    from crar_common.env.nav_env import NavEnv
+    from crar_common.evaluation import make_policy, run_episode
+    from crar_common.scenes import episode_seed
+    from crar_common.scenes.families import frozen_worlds
+
+    drawn = {}
+    monkeypatch.setattr(render, "render_scene", lambda out, sc, spec, path, title: drawn.update(
+        scene=sc, spec=spec, path=path, title=title) or out)
+    r = CliRunner().invoke(app, ["render", "--scene", "unseen", "--index", "7", "--policy", "goal",
+                                 "--out", str(tmp_path / "u.png")])
+    assert r.exit_code == 0, r.output
+    pol = make_policy("goal")
+    env = NavEnv("unseen", getattr(pol, "env_config", None))
+    try:
+        m, extra = run_episode(env, pol, episode_seed(0, 7), 7)
+    finally:
+        env.close()
+    assert drawn["scene"] == frozen_worlds("unseen")[7] and drawn["spec"] == extra["spec"]
+    assert f"-> {m.outcome}" in drawn["title"] and len(drawn["path"]) == len(extra["path"])
+
+
 def test_risk_map_by_default_draws_a_step_where_something_is_near(tmp_path):
     """With no --step, the goal-seeker is driven to the first step whose real risk'
     reaches [k_risk]; the PNG is written."""

@@ -14,9 +14,10 @@ from services.cli.common import fail, policy_or_fail, scene_or_fail
 
 
 def render_cmd(
-    scene: Annotated[str, typer.Option(help="a shipped scene (crar scenes) or a scene .json")] = "test2",
+    scene: Annotated[str, typer.Option(
+        help="a shipped scene (crar scenes), a scene .json or a world family (unseen, validation, ...)")] = "test2",
     seed: Annotated[int, typer.Option(help="evaluation seed; episode --index of it is drawn")] = 0,
-    index: Annotated[int, typer.Option(help="episode index within the seed")] = 0,
+    index: Annotated[int, typer.Option(help="episode index within the seed (a family: its world --index)")] = 0,
     out: Annotated[Path, typer.Option(help="PNG file to write")] = Path("scene.png"),
     policy: Annotated[str | None, typer.Option(help="drive this policy and draw its trajectory")] = None,
 ) -> None:
@@ -24,8 +25,13 @@ def render_cmd(
     # lazy: crar_common.render (matplotlib), adds 0.6 s to crar --help (measured)
     from crar_common.render import render_scene
 
+    # lazy: crar_common.scenes.families (scipy), adds 0.4 s to crar --help (measured)
+    from crar_common.scenes.families import WorldSource, is_family
+
     scene_or_fail(scene)
-    sc = load_scene(scene)
+    # a world family (``unseen``, ``validation``, ...): the world episode --index runs in, as crar eval runs it
+    family = is_family(scene)
+    sc = WorldSource(scene).scene(episode_seed(seed, index), index) if family else load_scene(scene)
     path, title = None, None
     if policy:
         # lazy: NavEnv and run_episode (torch, pybullet), add 2.2 s to crar --help (measured)
@@ -33,7 +39,7 @@ def render_cmd(
         from crar_common.evaluation import run_episode
 
         pol = policy_or_fail(policy)
-        env = NavEnv(sc, getattr(pol, "env_config", None))
+        env = NavEnv(scene if family else sc, getattr(pol, "env_config", None))
         m, extra = run_episode(env, pol, episode_seed(seed, index), index)
         env.close()
         spec, path = extra["spec"], extra["path"]
