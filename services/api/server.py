@@ -32,7 +32,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 from services.api.acting import ModelNotReady
 from services.api.routes.acting import NOT_READY
-from services.api.telemetry import _bad_type, _timed_out, _too_large
+from services.api.telemetry import _timed_out, _too_large, precheck
 
 log = logging.getLogger("crar.api.server")
 # what uvicorn answers when the app raises: the same from the protocol's own answers
@@ -127,24 +127,15 @@ if HttpToolsProtocol is not None:
                 return
             front = self.crar_app.front
             path = route[0]
-            length, ctype = None, b""
-            for k, v in self.headers:
-                if k == b"content-length":
-                    length = int(v) if v.isdigit() else None
-                elif k == b"content-type":
-                    ctype = v
             keep_alive = (self.parser.get_http_version() != "1.0" and self.parser.should_keep_alive()
                           and time.monotonic() < getattr(self, "deadline", math.inf))
             cycle = _FastCycle(keep_alive)
             self.cycle = cycle  # uvicorn's view: a request in flight on this connection
             self._inflight = cycle
             req = _FastRequest(route[1], path, self.headers, cycle)
-            if length is not None and length > front.max_body:
-                self._reject(req, _too_large(front.max_body, length), 413)
-                return
-            media = ctype.split(b";")[0].strip().lower()
-            if media != b"application/json":
-                self._reject(req, _bad_type(ctype), 415)
+            bad = precheck(self.headers, front.max_body, needs_json=True)  # APIMiddleware's 413 / 415
+            if bad is not None:
+                self._reject(req, bad[1], bad[0])
                 return
             self._fast = req
 

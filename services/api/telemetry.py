@@ -98,6 +98,26 @@ def _bad_type(ctype: bytes) -> bytes:
                                    "msg": msg}]}).encode()
 
 
+def precheck(headers, max_body: int, needs_json: bool, with_body: bool = True) -> tuple[int, bytes] | None:
+    """The answer before a request's body is read, or None: 413 for a Content-Length over
+    ``max_body``; for a request with a body (``with_body``), 415 for a Content-Type other than
+    application/json, or for none where the route ``needs_json``. ``headers``: (name, value)
+    byte pairs, names in lower case (ASGI's and uvicorn's parser's)."""
+    length, ctype = None, b""
+    for k, v in headers:
+        if k == b"content-length":
+            length = int(v) if v.isdigit() else None
+        elif k == b"content-type":
+            ctype = v
+    if length is not None and length > max_body:
+        return 413, _too_large(max_body, length)
+    if with_body:
+        media = ctype.split(b";")[0].strip().lower()
+        if (media and media != b"application/json") or (needs_json and not media):
+            return 415, _bad_type(ctype)
+    return None
+
+
 class APIMiddleware:
     """Pure ASGI (cheaper than BaseHTTPMiddleware on the /act path): per-request metrics;
     bodies over ``max_body`` bytes answered 413 before any other work, without reading them
@@ -130,21 +150,12 @@ class APIMiddleware:
             await send(message)
 
         try:
-            length, ctype = None, b""
-            for k, v in scope["headers"]:
-                if k == b"content-length":
-                    length = int(v) if v.isdigit() else None
-                elif k == b"content-type":
-                    ctype = v
-            if length is not None and length > self.max_body:
-                await _reject(send_wrapper, _too_large(self.max_body, length), 413)
+            with_body = scope["method"] in _WITH_BODY
+            bad = precheck(scope["headers"], self.max_body, scope.get("path", "").startswith("/act"), with_body)
+            if bad is not None:
+                await _reject(send_wrapper, bad[1], bad[0])
                 return
-            if scope["method"] in _WITH_BODY:
-                media = ctype.split(b";")[0].strip().lower()
-                needs_json = scope.get("path", "").startswith("/act")
-                if (media and media != b"application/json") or (needs_json and not media):
-                    await _reject(send_wrapper, _bad_type(ctype), 415)
-                    return
+            if with_body:
                 body = await self._read_body(receive, send_wrapper, status)
                 if body is None:
                     return
