@@ -89,8 +89,7 @@ class TrainConfig:
         (0-based), or None when there is no curriculum or it has ended."""
         if self.density_ramp_episodes <= 0 or episode >= self.density_ramp_episodes:
             return None
-        hi = TRAINING_SPEC.density[1]
-        lo = min(self.density_ramp_start, hi)
+        lo, hi = self.density_ramp_start, TRAINING_SPEC.density[1]  # lo <= hi (__post_init__)
         return lo + (hi - lo) * episode / self.density_ramp_episodes
 
     def __post_init__(self) -> None:

@@ -70,8 +70,8 @@ def drawn_world(family: Family, reset_seed: int, density_max: float | None = Non
     k = int(np.random.SeedSequence([int(reset_seed), 0x3A7]).generate_state(2, np.uint64)[0] >> np.uint64(3))
     spec = family.spec
     if density_max is not None and density_max < spec.density[1]:
-        lo = min(spec.density[0], density_max)
-        spec = replace(spec, density=(lo, max(lo, float(density_max))))
+        cap = float(density_max)
+        spec = replace(spec, density=(min(spec.density[0], cap), cap))
     return generate_world(world_seed(family, k), spec, name=f"{family.name}-{k}")
 
 
