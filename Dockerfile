@@ -29,9 +29,11 @@ COPY pyproject.toml README.md ./
 COPY crar_common ./crar_common
 COPY services ./services
 RUN if [ -s /tmp/extra/ca.pem ]; then export PIP_CERT=/tmp/extra/ca.pem; fi; pip install '.[services]'
-# compile the acting kernels (crar_common/jit.py) into the package's numba cache, so containers
-# load them instead of compiling at start (a container on another CPU model compiles its own)
-RUN python -c "from crar_common import jit; print('acting kernels compiled in %.1f s' % jit.warm_up())"
+# compile the acting kernels (crar_common/jit.py) and the API's scan lexer (services/api/jsonscan.py)
+# into the packages' numba caches, so containers load them instead of compiling at start (a
+# container on another CPU model compiles its own)
+RUN python -c "from crar_common import jit; print('acting kernels compiled in %.1f s' % jit.warm_up()); \
+from services.api import jsonscan; jsonscan.warm_up()"
 
 FROM ${BASE_IMAGE}
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PATH=/opt/venv/bin:$PATH

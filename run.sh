@@ -34,7 +34,8 @@ setup() {
     quiet_pip .venv/bin/python -m pip install -q -e '.[dev,services,ray,onnx]'
     # compile the acting kernels (numba, about 6 s) into their on-disk cache now, so that the first
     # processes (a test's actors, a cluster's workers) load them instead of all compiling at once
-    .venv/bin/python -c 'from crar_common import jit; print(f"run.sh: acting kernels compiled in {jit.warm_up():.1f} s")' >&2
+    .venv/bin/python -c 'from crar_common import jit; print(f"run.sh: acting kernels compiled in {jit.warm_up():.1f} s")
+from services.api import jsonscan; jsonscan.warm_up()' >&2
     echo "$want" > "$stamp"
   fi
 }

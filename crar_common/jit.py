@@ -39,20 +39,22 @@ class _Kernel:
     """A loop function compiled by numba on its first call (``cache=True``: from the on-disk
     cache when one fits this machine), then called directly."""
 
-    __slots__ = ("fn", "options", "helpers", "compiled")
+    __slots__ = ("fn", "options", "helpers", "compiled", "namespace")
 
-    def __init__(self, fn, helpers: tuple[str, ...] = (), **options) -> None:
+    def __init__(self, fn, helpers: tuple[str, ...] = (), namespace: dict | None = None, **options) -> None:
         self.fn, self.options, self.helpers, self.compiled = fn, options, helpers, None
+        self.namespace = globals() if namespace is None else namespace  # where the helpers are named
 
     def __call__(self, *args):
         c = self.compiled
         if c is None:
             import numba  # lazy: 0.45 s, paid only by a process that runs a compiled kernel (measured)
 
+            ns = self.namespace
             for name in self.helpers:  # loop functions it calls: compiled first, under the same name
-                helper = globals()[name]
+                helper = ns[name]
                 if not isinstance(helper, numba.core.registry.CPUDispatcher):
-                    globals()[name] = _compile(numba, helper, self.options)
+                    ns[name] = _compile(numba, helper, self.options)
             c = self.compiled = _compile(numba, self.fn, self.options)
         return c(*args)
 
@@ -72,6 +74,13 @@ def _compile(numba, fn, options):
 
 def _njit(fn, helpers: tuple[str, ...] = (), **options) -> _Kernel:
     return _Kernel(fn, helpers, **options)
+
+
+def kernel(fn, helpers: tuple[str, ...] = (), module: dict | None = None, **options) -> _Kernel:
+    """A loop function of another module compiled as these kernels are (numba, ``cache=True``,
+    ``nogil``, on its first call); ``helpers``: the loop functions it calls, named in ``module``
+    (that module's ``globals()``)."""
+    return _Kernel(fn, helpers, module, **options)
 
 
 # ------------------------------------------------------------------ real risk, eq. (5)-(7)

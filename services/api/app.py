@@ -17,6 +17,7 @@ from fastapi_offline import FastAPIOffline
 from pydantic.json_schema import models_json_schema
 
 from crar_common.transport.keys import Keys
+from services.api import jsonscan
 from services.api.acting import Batcher, RobotRegistry
 from services.api.deps import AppState
 from services.api.model import ModelHolder
@@ -138,6 +139,7 @@ def create_app(settings: APISettings) -> FastAPI:
                 state.redis_result(False, f"{type(e).__name__}: {e}")
                 log.warning("Redis at %s not reachable (%s): serving files until it is", redact_url(settings.redis_url), e)
         await holder.start()
+        jsonscan.warm_up()  # the body lexer compiled (or loaded from its cache) before the first /act
         # everything loaded so far (torch, numpy, the model) lives as long as the process: keep
         # it out of the cyclic GC so a full collection does not walk it in the middle of /act
         gc.collect()

@@ -12,15 +12,18 @@ ones the routes below give (the same functions; the routes document the operatio
 OpenAPI schema, request-body components added in ``app.py``): the same auth, 401 / 422 / 503
 bodies and headers.
 
-A ``/act/batch`` body whose robots are all in the common form (``scan`` of 180 numbers, a polar
-goal, a velocity, optional ``correct`` / ``reset``) is parsed with orjson and checked by hand,
-its scans converted to one array in C (``array('d')``) and checked as an array: measured
-~13 us per robot against pydantic's ~21 (validation plus the list-to-array copy; 16 robots:
-227 vs 341 us, x86_64, 2 cores). It accepts exactly what the schema accepts in that form; any
-other body - another form, or any violation - goes to pydantic (``model_validate_json``), which
-answers it and writes the 422 detail, so the errors are pydantic's whichever way the body came.
-A ``/act`` body goes to pydantic: for one robot that is the quicker (23 vs 31 us, the fixed
-cost of the array checks).
+A body whose robots are all in the common form (``scan`` of 180 numbers, a polar goal, a
+velocity, optional ``correct`` / ``reset``) takes a fast path: ``services.api.jsonscan`` reads
+its scans straight from the bytes into one float32 array (a compiled loop, exact: the float64
+``float()`` gives, or it declines), orjson parses the rest, and the fields are checked by hand.
+Measured in process on an AMD EPYC, 2 cores: a batch of 16 ~105 us against ~230 us for orjson
+plus the list-to-array copy and ~340 us for pydantic; one ``/act`` 10.6 us against pydantic's
+22.5 (``python bench/bench_parse.py``). It accepts exactly what the schema accepts in that form;
+a body the lexer declines (scans written with more than 17 significant digits, a sign, another
+length) is parsed by orjson and the same hand checks (``/act/batch``) or by pydantic (``/act``),
+and any other body - another form, or any violation - goes to pydantic (``model_validate_json``),
+which answers it and writes the 422 detail, so the errors are pydantic's whichever way the body
+came.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from pydantic import BaseModel, ValidationError
 from crar_common.acting.laser import LaserScan, resample
 from crar_common.acting.observation import goal_polar, wrap_angle
 from crar_common.config import RobotConfig
+from services.api import jsonscan
 from services.api.acting import ModelNotReady, StepInput
 from services.api.deps import AppState, bearer_ok
 from services.api.routes.common import answers, dumps, validation_detail
@@ -100,17 +104,23 @@ def _real(x) -> bool:
     return t is int or (t is float and math.isfinite(x))
 
 
-def _fast_fields(d) -> tuple | None:
+def _fast_fields(d, row: int | None = None) -> tuple | None:
     """(robot_id, scan list, rho, phi, v, omega, correct, reset) of one robot's body in the common
     form, every rule of ActRequest checked except the scan's values (``_fast_scans``); None for
-    anything else."""
+    anything else. ``row``: the scan was read by ``jsonscan.lex``, and the skeleton's ``scan``
+    must be this row index."""
     if type(d) is not dict or not _FAST_KEYS.issuperset(d):
         return None
     for k in _NULL_ONLY:
         if d.get(k) is not None:
             return None
     rid, scan, goal, vel = d.get("robot_id"), d.get("scan"), d.get("goal"), d.get("velocity")
-    if type(rid) is not str or _ROBOT_ID.fullmatch(rid) is None or type(scan) is not list or len(scan) != N_BEAMS:
+    if type(rid) is not str or _ROBOT_ID.fullmatch(rid) is None:
+        return None
+    if row is None:
+        if type(scan) is not list or len(scan) != N_BEAMS:
+            return None
+    elif type(scan) is not int or scan != row:
         return None
     if type(goal) is not dict or not _GOAL_KEYS.issuperset(goal) or goal.get("x") is not None \
             or goal.get("y") is not None:
@@ -146,30 +156,67 @@ def _fast_scans(scans: list[list]) -> np.ndarray | None:
     return np.minimum(arr, 1e6).astype(np.float32)
 
 
-def _fast_items(robots, correct_default: bool) -> list[StepInput] | None:
-    fields = [_fast_fields(d) for d in robots]
-    if None in fields:
-        return None
-    scans = _fast_scans([f[1] for f in fields])
-    if scans is None:
-        return None
+def _fast_items(robots, correct_default: bool, rows: np.ndarray | None = None) -> list[StepInput] | None:
+    """The steps of robots in the common form; ``rows``: their scans as ``jsonscan.lex`` read them
+    (robot j's ``scan`` in the skeleton is then j), else the scans are the robots' lists."""
+    if rows is None:
+        fields = [_fast_fields(d) for d in robots]
+        if None in fields:
+            return None
+        scans = _fast_scans([f[1] for f in fields])
+        if scans is None:
+            return None
+    else:
+        if len(rows) != len(robots):
+            return None
+        fields = [_fast_fields(d, j) for j, d in enumerate(robots)]
+        if None in fields:
+            return None
+        scans = rows  # finite and >= 0 by the lexer's grammar (digits only, exact), clipped, float32
     return [StepInput(rid, scans[i], None, rho, wrap_angle(phi), v, omega,
                       correct_default if correct is None else correct, reset)
             for i, (rid, _, rho, phi, v, omega, correct, reset) in enumerate(fields)]
+
+
+def _lexed(body: bytes):
+    """(the body's JSON with its scans as row indices, the scans) from ``jsonscan.lex``, or None
+    (then the body is parsed whole, as before)."""
+    if _loads is None:
+        return None
+    lexed = jsonscan.lex(body, N_BEAMS)
+    if lexed is None:
+        return None
+    try:
+        return _loads(lexed[0]), lexed[1]
+    except _DecodeError:
+        return None
+
+
+def _fast_act(body: bytes, correct_default: bool) -> list[StepInput] | None:
+    """The step of a /act body in the common form whose scan ``jsonscan.lex`` reads, else None."""
+    lexed = _lexed(body)
+    if lexed is None:
+        return None
+    return _fast_items([lexed[0]], correct_default, lexed[1])
 
 
 def _fast_batch(body: bytes, correct_default: bool) -> list[StepInput] | None:
     """The steps of a /act/batch body whose robots are all in the common form, None otherwise."""
     if _loads is None:
         return None
-    try:
-        d = _loads(body)
-    except _DecodeError:
-        return None
+    lexed = _lexed(body)
+    if lexed is not None:
+        d, rows = lexed
+    else:
+        try:
+            d = _loads(body)
+        except _DecodeError:
+            return None
+        rows = None
     if type(d) is not dict or len(d) != 1 or type(robots := d.get("robots")) is not list \
             or not 1 <= len(robots) <= MAX_BATCH:
         return None
-    items = _fast_items(robots, correct_default)
+    items = _fast_items(robots, correct_default, rows)
     if items is None or len({it.robot_id for it in items}) != len(items):  # a repeated robot: pydantic's 422
         return None
     return items
@@ -214,7 +261,10 @@ def act_items(state: AppState, headers, body: bytes) -> Answer | list[StepInput]
     """``POST /act`` up to the step: the steps to take, or the answer (401, 422) without one."""
     if not _authorized(headers, state):  # auth before validation: nothing about the schema leaks
         return _UNAUTHORIZED
-    req = _parse(body, ActRequest)  # one robot: pydantic is the quicker here (see the module doc)
+    items = _fast_act(body, state.settings.correct_default)
+    if items is not None:
+        return items
+    req = _parse(body, ActRequest)
     if isinstance(req, Answer):
         return req
     return [_step_input(req, state.settings.correct_default, _robot(state))]
