@@ -69,7 +69,18 @@ class _CoalescingTransport:
         self.flush()
         self._transport.close()
 
-    def __getattr__(self, name: str):  # is_closing, get_extra_info, pause_reading, ...
+    # called on every request (three times for each /act): by name, not through __getattr__,
+    # which costs ~1 us a call (the failed attribute lookup first)
+    def is_closing(self) -> bool:
+        return self._transport.is_closing()
+
+    def pause_reading(self) -> None:
+        self._transport.pause_reading()
+
+    def resume_reading(self) -> None:
+        self._transport.resume_reading()
+
+    def __getattr__(self, name: str):  # get_extra_info, set_write_buffer_limits, ...
         return getattr(self._transport, name)
 
 
