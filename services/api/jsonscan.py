@@ -184,11 +184,13 @@ ENABLED = _kernel is not None
 def lex(body: bytes, n_beams: int) -> tuple[bytes, np.ndarray] | None:
     """(the skeleton text, float32[rows, n_beams] scans, clipped at 1e6) of a JSON body, or None when some scan is
     not in the fast form or the kernels are off (``CRAR_JIT=0``, no numba)."""
-    if _kernel is None:
+    k = _kernel
+    if k is None:
         return None
+    fn = k.compiled or k  # once compiled, numba's dispatcher directly (a call layer less: ~1 us)
     out = np.empty((len(body) // (2 * n_beams + 1) + 1, n_beams), np.float32)  # a scan: >= 2 n_beams + 1 bytes
     skel = np.empty(len(body), np.uint8)
-    o, rows = _kernel(body, out, skel)
+    o, rows = fn(body, out, skel)
     if o < 0:
         return None
     return skel[:o].tobytes(), out[:rows]
