@@ -19,7 +19,7 @@ its scans straight from the bytes into one float32 array (a compiled loop, exact
 Measured in process on an AMD EPYC, 2 cores: a batch of 16 ~105 us against ~230 us for orjson
 plus the list-to-array copy and ~340 us for pydantic; one ``/act`` 10.6 us against pydantic's
 22.5 (``python bench/bench_parse.py``). It accepts exactly what the schema accepts in that form;
-a body the lexer declines (scans written with more than 17 significant digits, a sign, another
+a body the lexer declines (a scan number whose digits exceed 2^53, as ``repr`` of a float writes them; a sign; another
 length) is parsed by orjson and the same hand checks (``/act/batch``) or by pydantic (``/act``),
 and any other body - another form, or any violation - goes to pydantic (``model_validate_json``),
 which answers it and writes the 422 detail, so the errors are pydantic's whichever way the body
