@@ -120,6 +120,21 @@ class EpisodeConfig:
     collision_clearance: float = 0.0  # m: body clearance at or under this is a collision
     # time limits are per scene (scene file 'time_limit_s'); this overrides when > 0
     time_limit_s: float = 0.0
+    # not in the paper (a lever for the collisions left on held-out worlds, docs/DECISIONS.md): the
+    # training episodes end as a collision already at a clearance of collision_clearance +
+    # train_margin, so the policy learns to keep that margin; validation, evaluation and
+    # deployment count collisions at collision_clearance. 0 = off (both profiles)
+    train_margin: float = added_field(0.0)
+
+    def __post_init__(self) -> None:
+        if not self.train_margin >= 0.0:
+            raise ValueError(f"EpisodeConfig.train_margin must be >= 0 (m), got {self.train_margin}")
+
+    def for_training(self) -> EpisodeConfig:
+        """The termination of a training episode: collisions at collision_clearance + train_margin."""
+        if self.train_margin == 0.0:
+            return self
+        return dataclasses.replace(self, collision_clearance=self.collision_clearance + self.train_margin)
 
 
 @dataclass(frozen=True)

@@ -123,6 +123,26 @@ def test_collision_with_wall():
     env.close()
 
 
+def test_the_training_margin_ends_a_training_episode_earlier_and_only_there():
+    # EpisodeConfig.train_margin 0.15: the same drive as above ends at step 8 (clearance 0.1 <= 0.15;
+    # after 7 steps x = 11.4, clearance 0.3), while the plain termination still ends it at step 9
+    from crar_common.config import EpisodeConfig
+
+    ep = EpisodeConfig(train_margin=0.15)
+    assert ep.for_training().collision_clearance == pytest.approx(0.15) and ep.collision_clearance == 0.0
+    assert EpisodeConfig().for_training() == EpisodeConfig()
+    with pytest.raises(ValueError, match="train_margin"):
+        EpisodeConfig(train_margin=-0.1)
+    for episode, last in ((ep.for_training(), 8), (ep, 9)):
+        env = NavEnv(make_scene([WALL]), EnvConfig(episode=episode))
+        env.reset(seed=0, options={"episode": spec((10.0, 5.0, 0.0), (18.0, 5.0))})
+        for k in range(1, last + 1):
+            _, _, term, _, info = env.step([2.0, 0.0])
+            assert term == (k == last)
+        assert info["event"] == "collision" and info["hit"] == "wall"
+        env.close()
+
+
 def test_drive_under_shelf_without_collision():
     # legs at y = 10 +- 0.45 (half width 0.05): inner faces at 10 +- 0.4; body radius 0.2
     # -> clearance 0.2 while passing between the legs; only legs cut the scan plane

@@ -419,6 +419,26 @@ def test_fleet_episodes_skip_a_malformed_validation_record(tmp_path):
     assert rows[0] == {"eval": {"episode": 3, "SR": 0.5}} and rows[1]["episode"] == 1 and len(rows) == 2
 
 
+def test_the_actor_trains_under_the_margin_and_validation_does_not():
+    from crar_common.training.actor_loop import ActorWorker
+    from crar_common.transport.replay import InMemoryReplay
+    from crar_common.transport.weights import InMemoryWeightStore
+
+    cfg = tiny_config("td3")
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(
+        cfg.env, episode=dataclasses.replace(cfg.env.episode, train_margin=0.1)))
+    worker = ActorWorker(cfg, 0, InMemoryReplay(100), InMemoryWeightStore(cfg.hash))
+    try:
+        assert worker.env.cfg.episode.collision_clearance == pytest.approx(0.1)
+    finally:
+        worker.env.close()
+    assert cfg.env.episode.collision_clearance == 0.0  # what validation and evaluation run
+    # off by default: a config stored before the field keeps its hash (models/crar)
+    meta = json.loads((Path(__file__).resolve().parents[1] / "models" / "crar" / "meta.json").read_text())
+    assert "train_margin" not in meta["config"]["env"]["episode"]
+    assert CRARConfig.from_dict(meta["config"]).hash == meta["config_hash"]
+
+
 def test_the_actor_draws_its_training_worlds_under_the_density_curriculum():
     from crar_common.scenes import families as F
     from crar_common.training.actor_loop import ActorWorker, train_episode_seed

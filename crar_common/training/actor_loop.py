@@ -91,7 +91,8 @@ class ActorWorker:
         self.weights_timeout_s = weights_timeout_s
         self.progress, self.max_ahead = progress, max_ahead
         self.throttled_s = 0.0
-        self.env = NavEnv(cfg.train.scene, cfg.env)
+        # the training episodes' termination (EpisodeConfig.train_margin); validation runs the plain one
+        self.env = NavEnv(cfg.train.scene, replace(cfg.env, episode=cfg.env.episode.for_training()))
         if cfg.train.density_ramp_episodes and (self.env.worlds is None or self.env.worlds.family.size):
             self.env.close()
             raise ValueError(f"train.density_ramp_episodes: a density curriculum needs drawn training worlds "
