@@ -79,6 +79,13 @@ def make_policy(name: str, correct: bool = False):
     raise ValueError(f"unknown policy {name!r}: use one of {', '.join(BUILTIN)}, a shipped model or a checkpoint path")
 
 
+def eval_reset(seed: int, index: int) -> dict[str, Any]:
+    """``env.reset`` arguments of episode ``index`` of an evaluation with seed ``seed``: the episode's
+    seed and, in a scene family, world ``index``. Every replay of an evaluation's episodes (the
+    replay tools, videos, risk maps) resets with these, so it meets the episode `crar eval` scored."""
+    return {"seed": episode_seed(seed, index), "options": {"index": index}}
+
+
 def run_episode(env: NavEnv, policy, seed: int, index: int = 0) -> tuple[EpisodeMetrics, dict[str, Any]]:
     obs, info = env.reset(seed=seed, options={"index": index})  # a family's world `index`
     policy.reset(env)

@@ -13,18 +13,17 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Wedge  # noqa: E402
 
 from crar_common.env.nav_env import NavEnv  # noqa: E402
-from crar_common.evaluation import make_policy
+from crar_common.evaluation import eval_reset, make_policy
 from crar_common.render import draw_scene  # noqa: E402
 from crar_common.risk import RiskConfig, compute_real_risk_norm, compute_score_grid, min_score_path  # noqa: E402
 from crar_common.risk.correction import corrected_action  # noqa: E402
-from crar_common.scenes import episode_seed  # noqa: E402
 
 
 def _drive(env: NavEnv, pol, seed: int, index: int, steps: int | None, cfg: RiskConfig):
     """Reset to the episode and drive ``steps`` steps; ``steps=None``: up to the first step whose
     real risk' reaches [k_risk] (the correction would fire: something is near), else the riskiest
     step of the episode. Returns (steps driven, the last info)."""
-    obs, info = env.reset(seed=episode_seed(seed, index))
+    obs, info = env.reset(**eval_reset(seed, index))
     pol.reset(env)
     if steps is None:  # a first pass finds the step, a second drives there (the episode is seeded)
         risks = [compute_real_risk_norm(info["scan"], cfg)]
@@ -48,8 +47,8 @@ def render_risk_map(out: str | Path, scene: str = "test2", seed: int = 0, index:
     something is near, see ``_drive``)."""
 
     cfg = cfg or RiskConfig()
-    env = NavEnv(scene)
     pol = make_policy(policy)
+    env = NavEnv(scene, getattr(pol, "env_config", None))  # a checkpoint's own env config, as `crar eval`
     step, info = _drive(env, pol, seed, index, step, cfg)
     x, y, yaw = info["pose"]
     scan = info["scan"]

@@ -19,9 +19,9 @@ from matplotlib.patches import Circle, Polygon  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from crar_common.env.nav_env import NavEnv  # noqa: E402
+from crar_common.evaluation import eval_reset  # noqa: E402
 from crar_common.geometry import box_corners  # noqa: E402
 from crar_common.render import add_legend, draw_scene  # noqa: E402
-from crar_common.scenes import episode_seed  # noqa: E402
 
 
 def _frame(fig, ax, env: NavEnv, path: list, yaw: float, t: float, title: str) -> Image.Image:
@@ -49,7 +49,7 @@ def render_episode_gif(out: str | Path, scene: str, policy, seed: int = 0, index
     frame every ``every`` control steps. Returns (path, outcome, frames)."""
     env = NavEnv(scene, config)
     try:
-        obs, info = env.reset(seed=episode_seed(seed, index))
+        obs, info = env.reset(**eval_reset(seed, index))
         policy.reset(env)
         path = [info["pose"][:2]]
         dt = env.cfg.robot.dt

@@ -308,3 +308,36 @@ def test_policy_variant_target_and_average(tmp_path):
     other = fresh_checkpoint(build_config("crar", {"env": {"robot": {"sector_pool": "mean"}}}, profile="general"),
                              tmp_path / "other", name="ckpt-000001")
     assert main(["average", "--checkpoint", str(a), "--checkpoint", str(other), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_replay_plays_the_episodes_crar_eval_scored():
+    # A `general` checkpoint (goal horizon 10 m, sector minima) on a scene family: the replay tools
+    # must act in the policy's own env config and play world i in episode i, as `crar eval` does, or
+    # they measure other episodes than the ones scored (the default config has a 72.1 m horizon and
+    # mean sectors; a family without an index draws its world from the reset seed).
+    import argparse
+
+    from replay_common import replay
+
+    from crar_common.evaluation import evaluate, make_policy
+
+    def played(policy, env, resets, window):
+        rows = []
+        for kw in resets:
+            obs, info = env.reset(**kw)
+            policy.reset(env)
+            steps = 0
+            while True:
+                obs, _, term, trunc, info = env.step(policy.act(obs, info))
+                steps += 1
+                if term or trunc:
+                    break
+            rows.append((env.scene.name, info["event"], steps))
+        return rows
+
+    rows, env = replay(played, argparse.Namespace(policy="crar", scene="unseen", episodes=2, seed=0, window=1.0))
+    assert env.cfg.rho_max == 10.0 and env.cfg.robot.sector_pool == "min"
+    pol = make_policy("crar")
+    res = evaluate(pol, "unseen", episodes=2, seed=0, config=pol.env_config, progress=False)
+    assert rows == [(w["world"], e.outcome, e.steps) for w, e in zip(res["worlds"], res["episodes"], strict=True)]
+    assert rows[0][0] != rows[1][0]  # two different worlds of the family

@@ -29,8 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from crar_common.acting.observation import SensorInput  # noqa: E402
 from crar_common.agents.td3 import TD3Learner  # noqa: E402
 from crar_common.env.nav_env import NavEnv  # noqa: E402
-from crar_common.evaluation import CheckpointPolicy  # noqa: E402
-from crar_common.scenes import episode_seed  # noqa: E402
+from crar_common.evaluation import CheckpointPolicy, eval_reset  # noqa: E402
 from crar_common.training.actor_loop import timeout_for_learning  # noqa: E402
 
 
@@ -55,7 +54,7 @@ def q_bias(checkpoint: Path, scene: str, episodes: int, seed: int) -> dict:
     env = NavEnv(scene, cfg.env)
     per_ep = []
     for i in range(episodes):
-        _, info = env.reset(seed=episode_seed(seed, i))
+        _, info = env.reset(**eval_reset(seed, i))
         pol.reset(env)
         obs_l, act_l, rew = [], [], []
         while True:

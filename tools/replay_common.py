@@ -11,8 +11,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from crar_common.env.nav_env import NavEnv  # noqa: E402
-from crar_common.evaluation import make_policy  # noqa: E402
-from crar_common.scenes import episode_seed  # noqa: E402
+from crar_common.evaluation import eval_reset, make_policy  # noqa: E402
 
 
 def replay_parser(doc: str, scene: str, window: float, window_help: str) -> argparse.ArgumentParser:
@@ -28,12 +27,15 @@ def replay_parser(doc: str, scene: str, window: float, window_help: str) -> argp
 
 
 def replay(measure: Callable[..., list[dict]], a: argparse.Namespace) -> tuple[list[dict], NavEnv]:
-    """``measure(policy, env, resets, window)`` over episodes ``episode_seed(a.seed, i)``, i < a.episodes,
-    of ``a.scene``, exactly as ``crar eval`` draws them; returns its rows and the (closed) env."""
-    env = NavEnv(a.scene)
+    """``measure(policy, env, resets, window)`` over episodes i < a.episodes of ``a.scene`` at
+    evaluation seed ``a.seed``, exactly as ``crar eval`` plays them (``eval_reset``, and the policy's
+    own env config); returns its rows and the (closed) env."""
+    policy = make_policy(a.policy)
+    # as `crar eval`: the policy's own env config (a checkpoint's goal horizon and sector pooling) and,
+    # in a family, world i for episode i
+    env = NavEnv(a.scene, getattr(policy, "env_config", None))
     try:
-        rows = measure(make_policy(a.policy), env, [{"seed": episode_seed(a.seed, i)} for i in range(a.episodes)],
-                       a.window)
+        rows = measure(policy, env, [eval_reset(a.seed, i) for i in range(a.episodes)], a.window)
     finally:
         env.close()
     return rows, env
